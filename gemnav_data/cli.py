@@ -1,0 +1,54 @@
+"""``gemnav-data``: one sub-command per pipeline stage.
+
+Each command lives in its own module exposing ``add_arguments(parser)`` and
+``run(args) -> int`` (the exit status). Modules are imported only when their command runs,
+so ``gemnav-data --help`` is instant and needs nothing heavy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from gemnav_data.errors import GemNavDataError
+
+# command -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "synth": ("gemnav_data.synth", "write synthetic SCAND-/TokenWalker-like recordings"),
+    "extract": ("gemnav_data.extract", "recordings -> frame store of synchronised images and poses"),
+    "build": ("gemnav_data.build", "frame store -> Parquet manifest"),
+    "inspect": ("gemnav_data.inspection", "summarise (and plot) a manifest"),
+    "validate": ("gemnav_data.validation", "recompute every manifest row from the frame store"),
+}
+
+
+def _parser(selected: str | None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gemnav-data", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == selected:
+            importlib.import_module(module).add_arguments(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    selected = next((a for a in argv if not a.startswith("-")), None)
+    if selected not in COMMANDS:
+        selected = None
+    args = _parser(selected).parse_args(argv)
+    module = importlib.import_module(COMMANDS[args.command][0])
+    try:
+        return int(module.run(args))
+    except GemNavDataError as exc:
+        print(f"gemnav-data {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"gemnav-data {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

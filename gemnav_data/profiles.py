@@ -1,0 +1,130 @@
+"""Corpus profiles: which topics hold images and poses, and the corpus's rates.
+
+A profile is data (``recipes/corpora/<name>.toml``), not code. A user with another robot
+writes a profile, or passes ``--image-topic`` / ``--pose-topic`` to ``extract``.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from gemnav_data.errors import GemNavDataError
+
+RECIPES_DIR = Path(__file__).resolve().parent.parent / "recipes"
+CORPORA_DIR = RECIPES_DIR / "corpora"
+
+
+@dataclass(frozen=True)
+class RobotTopics:
+    """One robot variant of a corpus: candidate topics, tried in order (first present wins)."""
+
+    name: str
+    image_topics: tuple[str, ...]
+    pose_topics: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class CorpusProfile:
+    """Everything extraction and manifest building need to know about a corpus."""
+
+    name: str
+    robots: tuple[RobotTopics, ...]
+    # Frames are kept at this rate (Hz); a slower camera keeps every image.
+    rate_hz: float = 20.0
+    # Waypoint spacing sigma in frames: waypoints at t + k*sigma, k = 1..8.
+    sigma_frames: int = 4
+    # An image needs a pose sample on each side no further than this (s) to be interpolated.
+    sync_max_gap_s: float = 0.25
+    # A trajectory is cut where consecutive kept frames are further apart than this (s).
+    max_time_gap_s: float = 1.0
+    # ... or where the pose moves faster than the robot can (m/s).
+    max_speed_mps: float = 4.0
+    # A segment shorter than this many frames is dropped (and counted).
+    min_frames: int = 2
+    # Whether the whole corpus is validation-only (e.g. TokenWalker, the OOD set).
+    val_only: bool = False
+    source_file: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def with_topics(self, image_topic: str | None, pose_topic: str | None) -> CorpusProfile:
+        """The profile with its candidates replaced by explicit topics (CLI overrides)."""
+        if image_topic is None and pose_topic is None:
+            return self
+        robots = tuple(
+            RobotTopics(
+                name=r.name,
+                image_topics=(image_topic,) if image_topic else r.image_topics,
+                pose_topics=(pose_topic,) if pose_topic else r.pose_topics,
+            )
+            for r in self.robots
+        )
+        return replace(self, robots=robots)
+
+
+_PROFILE_KEYS = {f.name for f in fields(CorpusProfile)} - {"robots", "source_file", "extra"}
+_ROBOT_KEYS = {"name", "image_topics", "pose_topics"}
+
+
+def available_profiles() -> list[str]:
+    """Names of the profiles shipped under recipes/corpora."""
+    return sorted(p.stem for p in CORPORA_DIR.glob("*.toml"))
+
+
+def load_profile(name_or_path: str | Path) -> CorpusProfile:
+    """Load a corpus profile by name (``scand``) or by path to a TOML file.
+
+    Every problem in the file is reported at once, with the valid keys.
+    """
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = CORPORA_DIR / f"{name_or_path}.toml"
+    if not path.is_file():
+        raise GemNavDataError(
+            f"corpus profile {name_or_path!r} not found (looked for {path}); "
+            f"shipped profiles: {', '.join(available_profiles())}, or pass a path to a .toml file"
+        )
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise GemNavDataError(f"{path}: not valid TOML: {exc}") from exc
+    return profile_from_dict(raw, source=str(path))
+
+
+def profile_from_dict(raw: dict[str, Any], source: str = "<dict>") -> CorpusProfile:
+    """Validate a profile mapping; raise one error listing every problem."""
+    problems: list[str] = []
+    unknown = sorted(set(raw) - _PROFILE_KEYS - {"robots", "notes"})
+    if unknown:
+        problems.append(f"unknown key(s) {unknown}; valid keys: {sorted(_PROFILE_KEYS | {'robots'})}")
+    if "name" not in raw:
+        problems.append("missing key 'name'")
+    robots_raw = raw.get("robots", [])
+    if not isinstance(robots_raw, list) or not robots_raw:
+        problems.append("needs at least one [[robots]] table with image_topics and pose_topics")
+        robots_raw = []
+    robots: list[RobotTopics] = []
+    for i, r in enumerate(robots_raw):
+        bad = sorted(set(r) - _ROBOT_KEYS)
+        if bad:
+            problems.append(f"robots[{i}]: unknown key(s) {bad}; valid: {sorted(_ROBOT_KEYS)}")
+        img, pose = r.get("image_topics", []), r.get("pose_topics", [])
+        if isinstance(img, str):
+            img = [img]
+        if isinstance(pose, str):
+            pose = [pose]
+        if not img or not pose:
+            problems.append(f"robots[{i}]: image_topics and pose_topics must be non-empty")
+        robots.append(RobotTopics(str(r.get("name", f"robot{i}")), tuple(img), tuple(pose)))
+    kwargs = {k: raw[k] for k in _PROFILE_KEYS if k in raw}
+    for key in ("rate_hz", "sync_max_gap_s", "max_time_gap_s", "max_speed_mps"):
+        if key in kwargs and not (isinstance(kwargs[key], int | float) and kwargs[key] > 0):
+            problems.append(f"{key} must be a positive number, got {kwargs[key]!r}")
+    for key in ("sigma_frames", "min_frames"):
+        if key in kwargs and not (isinstance(kwargs[key], int) and kwargs[key] >= 1):
+            problems.append(f"{key} must be an integer >= 1, got {kwargs[key]!r}")
+    if problems:
+        raise GemNavDataError(f"{source}: invalid corpus profile:\n  - " + "\n  - ".join(problems))
+    return CorpusProfile(robots=tuple(robots), source_file=source, **kwargs)

@@ -1,0 +1,1 @@
+"""GemNav model side: tokens, prompts, data loading, LoRA training, evaluation, policy."""
