@@ -1,0 +1,409 @@
+"""``gemnav-data build``: frame store -> Parquet manifest.
+
+    gemnav-data build --frames FRAMES/scand --recipe recipes/manifests/scand_d_h0_m111.toml \\
+        --out manifests/scand_d_h0_m111.parquet
+
+Stages (each counted in the manifest metadata): candidates on a stride grid -> stop/trajectory
+draw -> goals (distance or frame sampler; stop rule) -> filters -> splits by source_group ->
+modality mix -> cross-trajectory negatives -> flip twins -> eval subset -> sort and number.
+Every random draw comes from a generator seeded by ``(seed, stage)``, so changing one stage's
+settings leaves the other stages' draws alone, and the same inputs and seed give the same bytes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import tomllib
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from gemnav_data import augment, filters, sampling, splits
+from gemnav_data.errors import GemNavDataError
+from gemnav_data.framestore import POSES_FILE, FrameStore, open_store
+from gemnav_data.manifest import (
+    MODALITY_NAMES,
+    N_WAYPOINTS,
+    TARGET_REACHED,
+    TARGET_TRAJECTORY,
+    TARGET_UNREACHABLE,
+    TARGETS,
+    write_manifest,
+)
+from gemnav_data.profiles import load_profile
+
+SAMPLERS = ("distance", "frame")
+# The rows of a manifest in the making: one array per field, aligned.
+Rows = dict[str, np.ndarray]
+T_TRAJ, T_REACHED, T_UNREACHABLE = (TARGETS.index(k) for k in
+                                    (TARGET_TRAJECTORY, TARGET_REACHED, TARGET_UNREACHABLE))
+# Stage ids of the seeded generators (never renumber: it would change every manifest).
+_RNG_KIND, _RNG_GOAL, _RNG_STOP, _RNG_MODALITY, _RNG_NEG, _RNG_EVAL = range(6)
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """Every build setting. Defaults are the paper's headline configuration."""
+
+    corpus: str = ""                 # frame-store folder it reads ("" = the --frames folder)
+    profile: str = ""                # corpus profile name or path ("" = the corpus name)
+    sampler: str = "distance"        # distance (deployed) | frame (legacy ablation)
+    d_min_m: float = 0.5             # distance sampler: d ~ U[d_min_m, d_max_m)
+    d_max_m: float = 14.0
+    max_redraws: int = 10            # redraws of d when the trajectory ends first, then drop
+    sigma_frames: int = 0            # waypoint spacing (0 = the profile's sigma_frames)
+    history: int = 0                 # h past frames per row
+    history_stride: int = 1          # delta between past frames
+    mix: tuple[float, float, float] = (1.0, 1.0, 1.0)   # weights of pose, ego+pose, ego
+    seed: int = 0
+    val_frac: float = 0.1
+    val_only: bool | None = None     # None = the profile's val_only
+    flip: bool = True
+    neg_frac: float = 0.1            # share of image-bearing rows turned into negatives
+    # Share of candidates made stop rows. 0.1: the paper's SCAND eval subset held 50 stop rows
+    # in 500 (10%); a tenth keeps the stop token well represented without crowding out plans.
+    stop_frac: float = 0.1
+    stride: int = 1                  # candidate current frames every `stride` frames
+    goal_radius_m: float = 0.5       # stop rows: goal within this radius of p_t
+    behind_x_m: float = -0.3         # drop goals with body x below this
+    rotation_max_deg: float = 30.0   # drop stop rows turning more than this
+    eval_size: int = 500             # rows in the val split's eval subset
+
+    def validate(self) -> list[str]:
+        """Every problem with the settings (empty when valid)."""
+        p: list[str] = []
+        if self.sampler not in SAMPLERS:
+            p.append(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+        if not 0 < self.d_min_m < self.d_max_m:
+            p.append(f"need 0 < d_min_m < d_max_m, got {self.d_min_m!r}, {self.d_max_m!r}")
+        for name in ("val_frac", "neg_frac", "stop_frac"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
+                p.append(f"{name} must be in [0, 1], got {v!r}")
+        if len(self.mix) != 3 or any(not isinstance(w, int | float) or w < 0 for w in self.mix):
+            p.append("mix must be three non-negative weights (pose, ego+pose, ego), "
+                     f"got {self.mix!r}")
+        elif sum(self.mix) <= 0:
+            p.append(f"mix {self.mix!r} is all zero; give at least one modality a weight")
+        for name, low in (("max_redraws", 0), ("sigma_frames", 0), ("history", 0),
+                          ("history_stride", 1), ("stride", 1), ("eval_size", 0), ("seed", 0)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= low):
+                p.append(f"{name} must be an integer >= {low}, got {v!r}")
+        if not self.goal_radius_m > 0:
+            p.append(f"goal_radius_m must be > 0, got {self.goal_radius_m!r}")
+        if not 0 <= self.rotation_max_deg <= 180:
+            p.append(f"rotation_max_deg must be in [0, 180], got {self.rotation_max_deg!r}")
+        return p
+
+
+CONFIG_KEYS = tuple(f.name for f in fields(BuildConfig))
+
+
+def config_from_dict(raw: dict[str, Any], source: str) -> dict[str, Any]:
+    """Recipe mapping -> BuildConfig keyword arguments; unknown keys are an error."""
+    unknown = sorted(set(raw) - set(CONFIG_KEYS))
+    if unknown:
+        raise GemNavDataError(
+            f"{source}: unknown key(s) {unknown}; valid keys: {list(CONFIG_KEYS)}")
+    out = dict(raw)
+    if "mix" in out and isinstance(out["mix"], list):
+        out["mix"] = tuple(out["mix"])
+    return out
+
+
+def load_recipe(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise GemNavDataError(f"{path}: recipe not found (recipes live in recipes/manifests/)")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise GemNavDataError(f"{path}: not valid TOML: {exc}") from exc
+    return config_from_dict(raw, str(path))
+
+
+def resolve_config(cfg: BuildConfig, store: FrameStore) -> BuildConfig:
+    """Fill the settings that default to the corpus profile; check the recipe's corpus."""
+    problems = cfg.validate()
+    if cfg.corpus and cfg.corpus != store.corpus:
+        problems.append(f"the recipe is for corpus {cfg.corpus!r} but --frames is {store.root} "
+                        f"(corpus {store.corpus!r}); pass --frames FRAMES/{cfg.corpus}")
+    if problems:
+        raise GemNavDataError("invalid build config:\n  - " + "\n  - ".join(problems))
+    profile = load_profile(cfg.profile or store.corpus)
+    return replace(
+        cfg, corpus=store.corpus, profile=cfg.profile or profile.name,
+        sigma_frames=cfg.sigma_frames or profile.sigma_frames,
+        val_only=profile.val_only if cfg.val_only is None else cfg.val_only,
+    )
+
+
+def load_poses(store: FrameStore) -> sampling.Poses:
+    """Read x, y, yaw of every trajectory (sorted by traj_id) into flat arrays."""
+    index = store.index.sort_values("traj_id")
+    xs, ys, yaws = [], [], []
+    for traj_id in index["traj_id"]:
+        path = store.root / traj_id / POSES_FILE
+        try:
+            tab = pq.read_table(path, columns=["frame", "x_m", "y_m", "yaw_rad"])
+        except Exception as exc:
+            raise GemNavDataError(f"{path}: unreadable ({exc}); rerun extract with --overwrite") \
+                from exc
+        frame = tab.column("frame").to_numpy()
+        if not np.array_equal(frame, np.arange(len(frame))):
+            raise GemNavDataError(f"{path}: frames are not 0..n-1; the store is damaged")
+        xs.append(tab.column("x_m").to_numpy())
+        ys.append(tab.column("y_m").to_numpy())
+        yaws.append(tab.column("yaw_rad").to_numpy())
+    return sampling.make_poses(list(index["traj_id"]), [str(g) for g in index["source_group"]],
+                               xs, ys, yaws)
+
+
+def _rng(cfg: BuildConfig, stage: int) -> np.random.Generator:
+    return np.random.default_rng([cfg.seed, stage])
+
+
+def sample_rows(poses: sampling.Poses, cfg: BuildConfig) -> tuple[Rows, dict[str, Any]]:
+    """Rows before flip twins, as column arrays, and the per-stage counts."""
+    sigma = cfg.sigma_frames
+    traj, t = sampling.candidate_frames(poses, cfg.stride)
+    counts: dict[str, Any] = {"trajectories": len(poses.traj_ids), "frames": int(poses.x_m.size),
+                              "candidates": int(t.size)}
+    is_stop = _rng(cfg, _RNG_KIND).random(t.size) < cfg.stop_frac
+    full = sampling.has_waypoints(poses, traj, t, sigma)
+    counts["dropped_short_horizon"] = int((~is_stop & ~full).sum())
+    keep = is_stop | full
+    traj, t, is_stop = traj[keep], t[keep], is_stop[keep]
+
+    goal_t = np.empty(t.size, dtype=np.int64)
+    run = np.flatnonzero(~is_stop)
+    goal_rng = _rng(cfg, _RNG_GOAL)
+    if cfg.sampler == "distance":
+        g, redraws = sampling.distance_goals(poses, traj[run], t[run], cfg.d_min_m, cfg.d_max_m,
+                                             cfg.max_redraws, goal_rng)
+    else:
+        g, redraws = sampling.frame_goals(t[run], sigma, goal_rng), 0
+    goal_t[run] = g
+    stops = np.flatnonzero(is_stop)
+    goal_t[stops] = sampling.stop_goals(poses, traj[stops], t[stops], cfg.goal_radius_m,
+                                        _rng(cfg, _RNG_STOP))
+    counts["redraws"] = redraws
+    counts["dropped_redraw_exhausted"] = int((goal_t < 0).sum())
+    ok = goal_t >= 0
+    traj, t, is_stop, goal_t = traj[ok], t[ok], is_stop[ok], goal_t[ok]
+
+    xy, dist, dyaw = sampling.goal_geometry(poses, traj, t, traj, goal_t)
+    fr = filters.apply_filters(xy, is_stop, dyaw, cfg.behind_x_m,
+                               float(np.deg2rad(cfg.rotation_max_deg)))
+    counts["dropped_behind"], counts["dropped_rotation"] = fr.dropped_behind, fr.dropped_rotation
+    k = fr.keep
+    rows: Rows = {"traj": traj[k], "t": t[k], "goal_t": goal_t[k], "xy": xy[k], "dist": dist[k],
+            "dyaw": dyaw[k], "target": np.where(is_stop[k], T_REACHED, T_TRAJ).astype(np.int8)}
+    rows["wp"] = sampling.waypoints_body(poses, rows["traj"], rows["t"], sigma)
+    with_rows = np.bincount(rows["traj"], minlength=len(poses.traj_ids))
+    empty = [poses.traj_ids[i] for i in np.flatnonzero(with_rows == 0)]
+    counts["trajectories_without_samples"] = len(empty)
+    counts["_empty_examples"] = empty[:5]
+    return rows, counts
+
+
+def augment_rows(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildConfig,
+                 counts: dict[str, Any]) -> dict[str, np.ndarray]:
+    """Splits, modalities, negatives, flip twins, eval subset; rows sorted and numbered."""
+    split_of = splits.assign_groups(list(poses.groups), cfg.seed, cfg.val_frac,
+                                    bool(cfg.val_only))
+    traj_split = np.array([split_of[g] for g in poses.groups], dtype=np.int8)
+    n = rows["t"].size
+    rows["modality"] = augment.assign_modalities(n, cfg.mix, _rng(cfg, _RNG_MODALITY))
+    neg = augment.cross_trajectory_negatives(poses, rows["traj"], rows["goal_t"],
+                                             rows["modality"], rows["target"] == T_TRAJ,
+                                             traj_split, cfg.neg_frac,
+                                             _rng(cfg, _RNG_NEG))
+    rows["goal_traj"], rows["goal_t"] = neg.goal_traj, neg.goal_t
+    rows["target"] = np.where(neg.is_negative, T_UNREACHABLE, rows["target"]).astype(np.int8)
+    counts["negatives_impossible"] = neg.impossible
+    counts["_negatives_impossible_splits"] = [splits.SPLITS[s] for s in neg.impossible_splits]
+    rows["flip"] = np.zeros(n, dtype=bool)
+    if cfg.flip:
+        twin = {k: v.copy() for k, v in rows.items()}
+        twin["wp"], twin["xy"], twin["dyaw"] = augment.mirror(rows["wp"], rows["xy"], rows["dyaw"])
+        twin["flip"][:] = True
+        rows = {k: np.concatenate([rows[k], twin[k]]) for k in rows}
+    order = np.lexsort((rows["flip"], rows["t"], rows["traj"]))
+    rows = {k: v[order] for k, v in rows.items()}
+    rows["split"] = traj_split[rows["traj"]]
+    rows["eval"] = splits.eval_subset(rows["modality"], rows["target"],
+                                      rows["split"] == splits.VAL, cfg.eval_size,
+                                      _rng(cfg, _RNG_EVAL))
+    counts["flips"] = int(rows["flip"].sum())
+    counts["rows"] = int(rows["t"].size)
+    counts["stop_rows"] = int((rows["target"] == T_REACHED).sum())
+    counts["negatives"] = int((rows["target"] == T_UNREACHABLE).sum())
+    counts["source_groups"] = {s: sorted(g for g, c in split_of.items() if c == i)
+                               for i, s in enumerate(splits.SPLITS)}
+    per: dict[str, Any] = {}
+    for i, s in enumerate(splits.SPLITS):
+        m = rows["split"] == i
+        per[s] = {"rows": int(m.sum()), "eval_subset": int((m & rows["eval"]).sum()),
+                  **{MODALITY_NAMES[k]: int((m & (rows["modality"] == k)).sum())
+                     for k in MODALITY_NAMES},
+                  **{name: int((m & (rows["target"] == j)).sum())
+                     for j, name in enumerate(TARGETS)}}
+    counts["per_split"] = per
+    return rows
+
+
+def _strings(codes: np.ndarray, names: list[str] | tuple[str, ...]) -> pa.Array:
+    return pa.DictionaryArray.from_arrays(pa.array(codes.astype(np.int32)),
+                                          pa.array(list(names), pa.string())).cast(pa.string())
+
+
+def to_table(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildConfig) -> pa.Table:
+    """The manifest table, built from the column arrays (no per-row Python objects)."""
+    n = rows["t"].size
+    h = cfg.history
+    hist = sampling.history_indices(rows["t"], h, cfg.history_stride).reshape(-1)
+    wp = rows["wp"]
+    wp_null = np.isnan(wp).any(axis=1)
+    wp_values = pa.array(np.nan_to_num(wp.astype(np.float32)).reshape(-1))
+    cols = {
+        "sample_id": pa.array(np.arange(n, dtype=np.int64)),
+        "corpus": _strings(np.zeros(n, np.int32), [cfg.corpus]),
+        "traj_id": _strings(rows["traj"], poses.traj_ids),
+        "split": _strings(rows["split"], splits.SPLITS),
+        "t": pa.array(rows["t"].astype(np.int32)),
+        "history": pa.ListArray.from_arrays(pa.array(np.arange(n + 1, dtype=np.int32) * h),
+                                            pa.array(hist, pa.int32())),
+        "goal_traj_id": _strings(rows["goal_traj"], poses.traj_ids),
+        "goal_t": pa.array(rows["goal_t"].astype(np.int32)),
+        "modality": pa.array(rows["modality"].astype(np.int8)),
+        "target": _strings(rows["target"], TARGETS),
+        "waypoints": pa.FixedSizeListArray.from_arrays(wp_values, 2 * N_WAYPOINTS,
+                                                       mask=pa.array(wp_null)),
+        "goal_xy": pa.FixedSizeListArray.from_arrays(
+            pa.array(rows["xy"].astype(np.float32).reshape(-1)), 2),
+        "goal_dist_m": pa.array(rows["dist"].astype(np.float32)),
+        "goal_dyaw_rad": pa.array(rows["dyaw"].astype(np.float32)),
+        "flip": pa.array(rows["flip"]),
+        "sampler": _strings(np.zeros(n, np.int32), [cfg.sampler]),
+        "eval_subset": pa.array(rows["eval"]),
+    }
+    return pa.table(cols)
+
+
+def build(store: FrameStore, cfg: BuildConfig) -> tuple[pa.Table, dict[str, Any]]:
+    """Resolved config in, manifest table and its metadata out (no file written)."""
+    poses = load_poses(store)
+    rows, counts = sample_rows(poses, cfg)
+    if rows["t"].size == 0:
+        raise GemNavDataError(
+            f"{store.root}: no samples: {counts['trajectories']} trajectories, "
+            f"{counts['candidates']} candidates, {counts['dropped_short_horizon']} too close to "
+            f"their trajectory's end for 8 waypoints at sigma={cfg.sigma_frames}, "
+            f"{counts['dropped_redraw_exhausted']} with no goal after redraws, "
+            f"{counts['dropped_behind']} behind, {counts['dropped_rotation']} rotation; "
+            "record longer trajectories or lower --sigma / --d-max"
+        )
+    rows = augment_rows(poses, rows, cfg, counts)
+    meta = {"config": asdict(cfg), "frame_store": {"corpus": store.corpus,
+                                                   "fingerprint": store.fingerprint()},
+            "counts": {k: v for k, v in counts.items() if not k.startswith("_")}}
+    return to_table(poses, rows, cfg), {"meta": meta, "notes": counts}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--frames", required=True, help="frame store folder FRAMES/<corpus>")
+    p.add_argument("--out", required=True, help="manifest file to write (.parquet)")
+    p.add_argument("--recipe", help="manifest recipe TOML (recipes/manifests/*.toml)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    flag = p.add_argument
+    flag("--profile", help="corpus profile name or path (default: the corpus name)")
+    flag("--sampler", choices=SAMPLERS, help="goal sampler (default distance)")
+    flag("--d-min", dest="d_min_m", type=float, help="distance sampler minimum d (m)")
+    flag("--d-max", dest="d_max_m", type=float, help="distance sampler maximum d (m)")
+    flag("--max-redraws", type=int, help="redraws of d before a row is dropped")
+    flag("--sigma", dest="sigma_frames", type=int, help="waypoint spacing in frames")
+    flag("--history", type=int, help="past frames per row (h)")
+    flag("--history-stride", type=int, help="frames between past frames (delta)")
+    flag("--mix", help="modality weights P,EP,E for pose, ego+pose, ego (e.g. 1,1,1)")
+    flag("--seed", type=int)
+    flag("--val-frac", type=float, help="share of source groups held out for val")
+    flag("--val-only", action=argparse.BooleanOptionalAction, help="everything in val")
+    flag("--flip", action=argparse.BooleanOptionalAction, help="add mirrored twins")
+    flag("--neg-frac", type=float, help="share of image-bearing rows made negatives")
+    flag("--stop-frac", type=float, help="share of candidates made stop rows")
+    flag("--stride", type=int, help="candidate current frames every N frames")
+    flag("--goal-radius", dest="goal_radius_m", type=float, help="stop radius (m)")
+    flag("--behind-x", dest="behind_x_m", type=float, help="drop goals with body x below (m)")
+    flag("--rotation-max-deg", type=float, help="drop stop rows turning more than (deg)")
+    flag("--eval-size", type=int, help="rows in the val eval subset")
+
+
+def config_from_args(args: argparse.Namespace) -> BuildConfig:
+    """Recipe first, flags over it; every problem reported at once."""
+    values: dict[str, Any] = load_recipe(args.recipe) if args.recipe else {}
+    for key in CONFIG_KEYS:
+        v = getattr(args, key, None)
+        if v is not None:
+            values[key] = v
+    problems: list[str] = []
+    if isinstance(values.get("mix"), str):
+        try:
+            values["mix"] = tuple(float(w) for w in values["mix"].split(","))
+        except ValueError:
+            problems.append(f"--mix must be three comma-separated numbers, got {values['mix']!r}")
+            values.pop("mix")
+    cfg = BuildConfig(**values)
+    problems += cfg.validate()
+    if problems:
+        raise GemNavDataError("invalid build config:\n  - " + "\n  - ".join(problems))
+    return cfg
+
+
+def _summary(out: Path, counts: dict[str, Any], seconds: float) -> str:
+    per = counts["per_split"]
+    lines = [f"wrote {out}: {counts['rows']} rows in {seconds:.1f} s "
+             f"({counts['trajectories']} trajectories, {counts['candidates']} candidates)"]
+    for s in splits.SPLITS:
+        d = per[s]
+        lines.append(f"  {s:5s} {d['rows']:8d} rows  pose {d['pose']}  ego+pose {d['ego+pose']}  "
+                     f"ego {d['ego']}  stop {d[TARGET_REACHED]}  neg {d[TARGET_UNREACHABLE]}  "
+                     f"eval {d['eval_subset']}  groups {len(counts['source_groups'][s])}")
+    lines.append(f"  dropped: short horizon {counts['dropped_short_horizon']}, redraws exhausted "
+                 f"{counts['dropped_redraw_exhausted']}, behind {counts['dropped_behind']}, "
+                 f"rotation {counts['dropped_rotation']}; flips {counts['flips']}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    started = time.perf_counter()
+    cfg = config_from_args(args)
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise GemNavDataError(f"{out}: already exists; pass --overwrite to replace it")
+    frames = Path(args.frames)
+    if cfg.corpus and frames.name != cfg.corpus and (frames / cfg.corpus).is_dir():
+        frames = frames / cfg.corpus
+    store = open_store(frames)
+    cfg = resolve_config(cfg, store)
+    table, info = build(store, cfg)
+    notes = info["notes"]
+    if notes["trajectories_without_samples"]:
+        print(f"gemnav-data build: warning: {notes['trajectories_without_samples']} trajectories "
+              f"gave no sample (too short; e.g. {notes['_empty_examples']})", file=sys.stderr)
+    if notes["negatives_impossible"]:
+        print(f"gemnav-data build: warning: split(s) {notes['_negatives_impossible_splits']} hold "
+              f"a single source_group: {notes['negatives_impossible']} rows could not become "
+              "negatives", file=sys.stderr)
+    write_manifest(table, info["meta"], out, overwrite=args.overwrite)
+    if not args.quiet:
+        print(_summary(out, notes, time.perf_counter() - started))
+    return 0

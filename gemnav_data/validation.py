@@ -1,0 +1,320 @@
+"""``gemnav-data validate MANIFEST --frames FRAMES/<corpus> [--json]``.
+
+Recomputes every row from the frame store's poses and the build config stored in the manifest,
+and reports one [PASS]/[FAIL] line per check; exit status 0 only when all pass. Vectorised over
+all rows. What is checked, exactly:
+
+- schema, frame_store, sample_id, references: columns and types, version, fingerprint, unique
+  ids, known trajectories, frames in range, known enum values.
+- waypoints: equal (1e-4 m) to the body-frame poses at t + k*sigma (mirrored on flip rows);
+  null exactly where those frames do not exist, and then only on stop rows.
+- goal_geometry: goal_xy, goal_dist_m, goal_dyaw_rad equal the poses at goal_t (mirrored on
+  flip rows); for negatives (whose replaced goal frame is not stored) goal_dist_m = |goal_xy|
+  and goal_xy is the body-frame position (1e-3 m) of a frame after t (a frame t + k*sigma for
+  the frame sampler).
+- goal_ahead: goal_t > t on trajectory rows, goal_t >= t on stop rows.
+- distance_rule: with D(j) = |p_j - p_t|, a distance-sampler goal t_g was the first frame beyond
+  some d in [d_min, d_max) iff max(max_{t<j<t_g} D(j), d_min) < min(D(t_g), d_max)
+  (compared as squares, as the build does).
+- frame_rule: t_g - t = offset * sigma with offset in 1..8.
+- stop_rule: every frame in (t, t_g] is within the goal radius of p_t (D < radius).
+- filters: goal body x >= behind_x_m on every row; |goal_dyaw| <= rotation_max on stop rows.
+- splits: each source_group in one split, equal to the seeded split of the config.
+- negatives: goal from another trajectory only on goal_unreachable rows, and then from another
+  source_group of the same split, on an image-bearing row.
+- history: exactly h indices t - k*delta (k = h..1), clamped at 0.
+- flip_twins: with flip on, each (traj_id, t) has one original and one mirrored twin equal in
+  everything else; with flip off, no flip rows.
+- eval_subset: only val rows, with the (modality, target) counts of the rule in splits.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from numpy.typing import NDArray
+
+from gemnav_data import sampling, splits
+from gemnav_data.build import load_poses
+from gemnav_data.errors import GemNavDataError
+from gemnav_data.framestore import open_store
+from gemnav_data.geometry import wrap_angle
+from gemnav_data.manifest import (
+    IMAGE_MODALITIES,
+    MANIFEST_SCHEMA,
+    MODALITIES,
+    N_WAYPOINTS,
+    TARGETS,
+    read_meta,
+)
+
+WP_TOL_M = 1e-4
+ANGLE_TOL_RAD = 1e-5
+GOAL_MATCH_TOL_M = 1e-3
+T_TRAJ, T_REACHED, T_UNREACHABLE = 0, 1, 2
+Mask = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class Check:
+    name: str
+    ok: bool
+    bad_rows: int
+    detail: str
+
+
+def _codes(col: pa.ChunkedArray, names: list[str] | tuple[str, ...]) -> NDArray[np.int64]:
+    """Position of each string in ``names``; -1 where unknown."""
+    enc = col.combine_chunks().dictionary_encode()
+    lookup = {n: i for i, n in enumerate(names)}
+    table = np.array([lookup.get(s, -1) for s in enc.dictionary.to_pylist()] + [-1], np.int64)
+    idx = enc.indices.to_numpy(zero_copy_only=False)
+    return table[np.where(np.isnan(idx.astype(float)), -1, idx).astype(np.int64)]
+
+
+def _fixed(col: pa.ChunkedArray, width: int) -> tuple[NDArray[np.float64], Mask]:
+    """(n, width) values of a fixed-size-list column (null rows hold zeros) and validity."""
+    arr = col.combine_chunks()
+    valid = arr.is_valid().to_numpy(zero_copy_only=False)
+    values = arr.values.slice(arr.offset * width, len(arr) * width)
+    return values.to_numpy(zero_copy_only=False).astype(np.float64).reshape(-1, width), valid
+
+
+def _check(name: str, bad: Mask | int, what: str, checks: list[Check]) -> None:
+    n_bad = int(bad if isinstance(bad, int) else np.count_nonzero(bad))
+    checks.append(Check(name, n_bad == 0, n_bad, "ok" if n_bad == 0 else f"{n_bad} {what}"))
+
+
+def _search_match(poses: sampling.Poses, base: NDArray[np.int64], last: NDArray[np.int64],
+                  goal_w: NDArray[np.float64], dist: NDArray[np.float64]) -> Mask:
+    """Whether some frame j in (base, last] lies within GOAL_MATCH_TOL_M of goal_w.
+
+    Frames with arc length from base below dist - tol cannot (displacement <= arc length)."""
+    lo = np.searchsorted(poses.arclen_m, poses.arclen_m[base] + dist - 2 * GOAL_MATCH_TOL_M)
+    lo = np.maximum(lo.astype(np.int64), base + 1)
+    found = np.zeros(base.size, dtype=bool)
+    active = np.flatnonzero(lo <= last)
+    window = 16
+    while active.size:
+        idx = lo[active, None] + np.arange(window)
+        valid = idx <= last[active, None]
+        idx = np.minimum(idx, last[active, None])
+        near = np.hypot(poses.x_m[idx] - goal_w[active, 0:1], poses.y_m[idx] - goal_w[active, 1:2])
+        hit = ((near <= GOAL_MATCH_TOL_M) & valid).any(axis=1)
+        found[active[hit]] = True
+        rest = active[~hit]
+        lo[rest] += window
+        active = rest[lo[rest] <= last[rest]]
+        window = min(window * 2, 4096)
+    return found
+
+
+def run_checks(manifest: Path, frames: Path) -> list[Check]:
+    checks: list[Check] = []
+    meta = read_meta(manifest)
+    tab = pq.read_table(manifest)
+    schema_bad = int(tab.schema.remove_metadata() != MANIFEST_SCHEMA)
+    _check("schema", schema_bad, "schema differs from MANIFEST_SCHEMA", checks)
+    if schema_bad:
+        return checks
+    cfg = meta.get("config", {})
+    store = open_store(frames)
+    poses = load_poses(store)
+    fp_bad = int(meta.get("frame_store", {}).get("fingerprint") != store.fingerprint())
+    n = tab.num_rows
+    corpus_bad = _codes(tab.column("corpus"), [store.corpus]) < 0
+    _check("frame_store", corpus_bad | bool(fp_bad),
+           "rows of another corpus / fingerprint differs from the store", checks)
+    sid = tab.column("sample_id").to_numpy()
+    _check("sample_id", n - np.unique(sid).size, "duplicate sample_id values", checks)
+
+    traj = _codes(tab.column("traj_id"), poses.traj_ids)
+    gtraj = _codes(tab.column("goal_traj_id"), poses.traj_ids)
+    t = tab.column("t").to_numpy().astype(np.int64)
+    gt = tab.column("goal_t").to_numpy().astype(np.int64)
+    target = _codes(tab.column("target"), TARGETS)
+    split = _codes(tab.column("split"), splits.SPLITS)
+    modality = tab.column("modality").to_numpy().astype(np.int64)
+    sampler = _codes(tab.column("sampler"), [str(cfg.get("sampler"))])
+    nf = poses.n_frames
+    ref_bad = ((traj < 0) | (gtraj < 0) | (target < 0) | (split < 0) | (sampler < 0)
+               | ~np.isin(modality, MODALITIES))
+    ref_bad |= ((t < 0) | (t >= nf[np.maximum(traj, 0)]) | (gt < 0)
+                | (gt >= nf[np.maximum(gtraj, 0)]))
+    _check("references", ref_bad, "rows with unknown ids/values or frames out of range", checks)
+    ok = ~ref_bad
+    traj, gtraj, t, gt = (np.where(ok, a, 0) for a in (traj, gtraj, t, gt))
+
+    sigma = int(cfg["sigma_frames"])
+    flip = tab.column("flip").to_numpy(zero_copy_only=False).astype(bool)
+    sgn = np.where(flip, -1.0, 1.0)
+    wp, wp_valid = _fixed(tab.column("waypoints"), 2 * N_WAYPOINTS)
+    exp_wp = sampling.waypoints_body(poses, traj, t, sigma)
+    exp_wp[:, 1::2] *= sgn[:, None]
+    full = sampling.has_waypoints(poses, traj, t, sigma)
+    wp_err = np.abs(wp.astype(np.float32) - exp_wp.astype(np.float32)).max(axis=1, initial=0)
+    bad = ok & ((wp_valid != full) | (wp_valid & ~(wp_err <= WP_TOL_M))
+                | (~wp_valid & (target != T_REACHED)))
+    _check("waypoints", bad, "rows whose waypoints differ from the poses", checks)
+
+    xy, _ = _fixed(tab.column("goal_xy"), 2)
+    dist = tab.column("goal_dist_m").to_numpy().astype(np.float64)
+    dyaw = tab.column("goal_dyaw_rad").to_numpy().astype(np.float64)
+    neg = target == T_UNREACHABLE
+    own = ok & ~neg
+    e_xy, e_dist, e_dyaw = sampling.goal_geometry(poses, traj, t, gtraj, gt)
+    e_xy[:, 1] *= sgn
+    e_dyaw = wrap_angle(sgn * e_dyaw)
+    geo_bad = own & ((np.abs(xy - e_xy.astype(np.float32)).max(axis=1) > WP_TOL_M)
+                     | (np.abs(dist - e_dist) > WP_TOL_M)
+                     | (np.abs(wrap_angle(dyaw - e_dyaw)) > ANGLE_TOL_RAD))
+    base = poses.starts[traj] + t
+    xy_world_body = np.stack([xy[:, 0], sgn * xy[:, 1]], axis=1)     # un-mirrored
+    c, s = np.cos(poses.yaw_rad[base]), np.sin(poses.yaw_rad[base])
+    goal_w = np.stack([poses.x_m[base] + c * xy_world_body[:, 0] - s * xy_world_body[:, 1],
+                       poses.y_m[base] + s * xy_world_body[:, 0] + c * xy_world_body[:, 1]], 1)
+    neg_rows = np.flatnonzero(ok & neg)
+    neg_match = np.zeros(n, dtype=bool)
+    if cfg.get("sampler") == "frame":
+        k = np.arange(1, N_WAYPOINTS + 1) * sigma
+        cand = np.minimum(base[neg_rows, None] + k, poses.last[traj[neg_rows]][:, None])
+        near = np.hypot(poses.x_m[cand] - goal_w[neg_rows, 0:1],
+                        poses.y_m[cand] - goal_w[neg_rows, 1:2]) <= GOAL_MATCH_TOL_M
+        neg_match[neg_rows] = near.any(axis=1)
+    else:
+        neg_match[neg_rows] = _search_match(poses, base[neg_rows], poses.last[traj[neg_rows]],
+                                            goal_w[neg_rows], dist[neg_rows])
+    geo_bad |= ok & neg & ((np.abs(dist - np.hypot(xy[:, 0], xy[:, 1])) > WP_TOL_M) | ~neg_match)
+    _check("goal_geometry", geo_bad, "rows whose goal differs from the poses", checks)
+
+    traj_rows = ok & (target == T_TRAJ)
+    stop_rows = ok & (target == T_REACHED)
+    _check("goal_ahead", (traj_rows & (gt <= t)) | (stop_rows & (gt < t)),
+           "rows whose goal is not ahead of t", checks)
+
+    if cfg.get("sampler") == "distance":
+        rows = np.flatnonzero(traj_rows & (gt > t))
+        b, g = base[rows], poses.starts[traj[rows]] + gt[rows]
+        d2_tg = sampling.displacement_sq_m2(poses, b, g)
+        thr2 = np.minimum(d2_tg, float(cfg["d_max_m"]) ** 2)
+        earlier = sampling.first_exceeding(poses, b, b + 1, g - 1, thr2, inclusive=True)
+        bad_rule = np.zeros(n, dtype=bool)
+        bad_rule[rows] = (earlier >= 0) | ~(d2_tg > float(cfg["d_min_m"]) ** 2)
+        _check("distance_rule", bad_rule, "goals that are not the first frame beyond a d", checks)
+    else:
+        off = gt - t
+        _check("frame_rule", traj_rows & ((off % sigma != 0) | (off < sigma)
+                                          | (off > N_WAYPOINTS * sigma)),
+               "goals not at t + k*sigma, k in 1..8", checks)
+
+    rows = np.flatnonzero(stop_rows & (gt >= t))
+    b = base[rows]
+    radius = float(cfg["goal_radius_m"])
+    left = sampling.first_exceeding(poses, b, b + 1, b + gt[rows] - t[rows],
+                                    np.full(rows.size, radius**2), inclusive=True)
+    stop_bad = np.zeros(n, dtype=bool)
+    stop_bad[rows] = left >= 0
+    _check("stop_rule", stop_bad, "stop rows whose goal leaves the goal radius", checks)
+
+    behind = ok & (xy[:, 0] < float(cfg["behind_x_m"]))
+    rot = stop_rows & (np.abs(dyaw) > np.deg2rad(float(cfg["rotation_max_deg"])) + ANGLE_TOL_RAD)
+    _check("filters", behind | rot, "rows the behind/rotation filters should have dropped", checks)
+
+    group_names, group_of_traj = np.unique(np.asarray(poses.groups, dtype=object),
+                                           return_inverse=True)
+    expected = splits.assign_groups(list(poses.groups), int(cfg["seed"]),
+                                    float(cfg["val_frac"]), bool(cfg["val_only"]))
+    exp_split = np.array([expected[g] for g in group_names], dtype=np.int64)
+    rg = group_of_traj[traj]
+    per_group = np.zeros((len(group_names), 2), dtype=np.int64)
+    np.add.at(per_group, (rg[ok], np.maximum(split[ok], 0)), 1)
+    straddle = np.asarray((per_group > 0).all(axis=1))
+    _check("splits", ok & (straddle[rg] | (split != exp_split[rg])),
+           f"rows in a split their source_group does not belong to ({int(straddle.sum())} "
+           "groups straddle splits)", checks)
+
+    other = gtraj != traj
+    n_bad = ok & ((other != neg) | (neg & ((group_of_traj[gtraj] == rg)
+                                           | (split != exp_split[group_of_traj[gtraj]])
+                                           | ~np.isin(modality, IMAGE_MODALITIES))))
+    _check("negatives", n_bad, "rows with a bad negative / foreign goal", checks)
+
+    h, delta = int(cfg["history"]), int(cfg["history_stride"])
+    hist = tab.column("history").combine_chunks()
+    lens = np.diff(hist.offsets.to_numpy())
+    hv = hist.values.to_numpy().astype(np.int64)
+    h_bad = lens != h
+    if h and not h_bad.any():
+        h_bad = (hv.reshape(n, h) != sampling.history_indices(t, h, delta)).any(axis=1)
+    _check("history", h_bad, f"rows whose history is not the {h} clamped past frames", checks)
+
+    checks.append(_flip_check(bool(cfg["flip"]), traj, t, flip, gtraj, gt, modality, target,
+                              split, wp, wp_valid, xy, dist, dyaw, h_bad))
+
+    ev = tab.column("eval_subset").to_numpy(zero_copy_only=False).astype(bool)
+    val = split == splits.VAL
+    quotas = splits.eval_cell_quotas(modality[val], target[val], int(cfg["eval_size"]))
+    cells_bad = sum(abs(int((ev & val & (modality == m) & (target == k)).sum()) - q)
+                    for (m, k), q in quotas.items())
+    _check("eval_subset", int((ev & ~val).sum()) + cells_bad,
+           "eval-subset rows outside val or off the balanced quota", checks)
+    return checks
+
+
+def _flip_check(flip_on: bool, traj: NDArray[np.int64], t: NDArray[np.int64], flip: Mask,
+                *fields: NDArray[Any]) -> Check:
+    """Pairs (traj, t) sorted by flip: original, twin; fields equal or mirrored."""
+    gtraj, gt, modality, target, split, wp, wp_valid, xy, dist, dyaw, h_bad = fields
+    order = np.lexsort((flip, t, traj))
+    key = traj[order] * (int(t.max(initial=0)) + 1) + t[order]
+    _, first, count = np.unique(key, return_index=True, return_counts=True)
+    if not flip_on:
+        bad = int(flip.sum()) + int((count != 1).sum())
+        return Check("flip_twins", bad == 0, bad, "ok" if not bad else
+                     f"{bad} flip rows or repeated (traj_id, t) with flip off")
+    pair = first[count == 2]
+    a, b = order[pair], order[pair + 1]
+    mirrored = wp.copy()
+    mirrored[:, 1::2] *= -1
+    same = ((gtraj[a] == gtraj[b]) & (gt[a] == gt[b]) & (modality[a] == modality[b])
+            & (target[a] == target[b]) & (split[a] == split[b]) & ~flip[a] & flip[b]
+            & (wp_valid[a] == wp_valid[b]) & ~h_bad[a] & ~h_bad[b]
+            & (~wp_valid[a] | (np.abs(wp[a] - mirrored[b]).max(axis=1) <= WP_TOL_M))
+            & (np.abs(xy[a, 0] - xy[b, 0]) <= WP_TOL_M) & (np.abs(xy[a, 1] + xy[b, 1]) <= WP_TOL_M)
+            & (np.abs(dist[a] - dist[b]) <= WP_TOL_M)
+            & (np.abs(wrap_angle(dyaw[a] + dyaw[b])) <= ANGLE_TOL_RAD))
+    bad = int((count != 2).sum()) + int((~same).sum())
+    return Check("flip_twins", bad == 0, bad, "ok" if not bad else
+                 f"{bad} (traj_id, t) without exactly one matching mirrored twin")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("manifest", help="manifest .parquet to check")
+    p.add_argument("--frames", required=True, help="the frame store it was built from")
+    p.add_argument("--json", action="store_true", help="print the checks as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    manifest = Path(args.manifest)
+    try:
+        checks = run_checks(manifest, Path(args.frames))
+    except KeyError as exc:
+        raise GemNavDataError(f"{manifest}: metadata lacks build setting {exc}; rebuild it") \
+            from exc
+    failed = [c for c in checks if not c.ok]
+    if args.json:
+        print(json.dumps({"manifest": str(manifest), "ok": not failed,
+                          "checks": [asdict(c) for c in checks]}, indent=2))
+    else:
+        for c in checks:
+            print(f"[{'PASS' if c.ok else 'FAIL'}] {c.name}: {c.detail}")
+        print(f"{len(checks) - len(failed)}/{len(checks)} checks passed"
+              + (f"; failed: {', '.join(c.name for c in failed)}" if failed else ""))
+    return 0 if not failed else 1
