@@ -232,10 +232,11 @@ def augment_rows(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildC
     counts["_negatives_impossible_splits"] = [splits.SPLITS[s] for s in neg.impossible_splits]
     rows["flip"] = np.zeros(n, dtype=bool)
     if cfg.flip:
-        twin = {k: v.copy() for k, v in rows.items()}
-        twin["wp"], twin["xy"], twin["dyaw"] = augment.mirror(rows["wp"], rows["xy"], rows["dyaw"])
-        twin["flip"][:] = True
-        rows = {k: np.concatenate([rows[k], twin[k]]) for k in rows}
+        # The twin shares every column but the mirrored ones: concatenate, never copy twice.
+        mirrored = dict(zip(("wp", "xy", "dyaw"),
+                            augment.mirror(rows["wp"], rows["xy"], rows["dyaw"]), strict=True))
+        mirrored["flip"] = np.ones(n, dtype=bool)
+        rows = {k: np.concatenate([v, mirrored.get(k, v)]) for k, v in rows.items()}
     order = np.lexsort((rows["flip"], rows["t"], rows["traj"]))
     rows = {k: v[order] for k, v in rows.items()}
     rows["split"] = traj_split[rows["traj"]]

@@ -16,7 +16,7 @@ from gemnav_data.errors import GemNavDataError
 # command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "synth": ("gemnav_data.synth", "write synthetic SCAND-/TokenWalker-like recordings"),
-    "extract": ("gemnav_data.extract", "recordings -> frame store of synchronised images and poses"),
+    "extract": ("gemnav_data.extract", "recordings -> frame store of synced images and poses"),
     "build": ("gemnav_data.build", "frame store -> Parquet manifest"),
     "inspect": ("gemnav_data.inspection", "summarise (and plot) a manifest"),
     "validate": ("gemnav_data.validation", "recompute every manifest row from the frame store"),

@@ -98,7 +98,8 @@ def open_store(root: str | Path) -> FrameStore:
     index_path = root / INDEX_FILE
     if not root.is_dir():
         raise GemNavDataError(
-            f"{root}: frame store not found; run `gemnav-data extract ... --out {root.parent}` first"
+            f"{root}: frame store not found; "
+            f"run `gemnav-data extract ... --out {root.parent}` first"
         )
     if not index_path.is_file():
         partial = [p.name for p in root.iterdir() if p.name.startswith(TMP_PREFIX)]
@@ -110,7 +111,9 @@ def open_store(root: str | Path) -> FrameStore:
     try:
         index = pd.read_parquet(index_path)
     except Exception as exc:  # pyarrow raises several types for a bad file
-        raise GemNavDataError(f"{index_path}: unreadable ({exc}); rerun extract with --overwrite") from exc
+        raise GemNavDataError(
+            f"{index_path}: unreadable ({exc}); rerun extract with --overwrite"
+        ) from exc
     missing = [c for c in INDEX_COLUMNS if c not in index.columns]
     if missing:
         raise GemNavDataError(f"{index_path}: missing columns {missing}; not a GemNav frame store")

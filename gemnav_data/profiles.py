@@ -98,7 +98,8 @@ def profile_from_dict(raw: dict[str, Any], source: str = "<dict>") -> CorpusProf
     problems: list[str] = []
     unknown = sorted(set(raw) - _PROFILE_KEYS - {"robots", "notes"})
     if unknown:
-        problems.append(f"unknown key(s) {unknown}; valid keys: {sorted(_PROFILE_KEYS | {'robots'})}")
+        valid = sorted(_PROFILE_KEYS | {"robots"})
+        problems.append(f"unknown key(s) {unknown}; valid keys: {valid}")
     if "name" not in raw:
         problems.append("missing key 'name'")
     robots_raw = raw.get("robots", [])
