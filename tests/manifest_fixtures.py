@@ -10,16 +10,17 @@ import pandas as pd
 from gemnav_data.framestore import INDEX_FILE, POSES_FILE, poses_table, write_table_atomic
 from gemnav_data.geometry import rpy_to_quat
 
-Traj = tuple[str, str, np.ndarray, np.ndarray, np.ndarray]   # traj_id, group, x, y, yaw
+Traj = tuple[str, str, np.ndarray, np.ndarray, np.ndarray]  # traj_id, group, x, y, yaw
 
 
-def walk(rng: np.random.Generator, n: int, rate_hz: float = 20.0,
-         speed_mps: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def walk(
+    rng: np.random.Generator, n: int, rate_hz: float = 20.0, speed_mps: float = 1.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A walking path: smooth heading changes, speed varying around ``speed_mps``, stops
     (a few seconds of standing still with odometry jitter), the odd turn in place."""
     dt = 1.0 / rate_hz
     seg = rng.integers(int(2 * rate_hz), int(12 * rate_hz), size=n // int(2 * rate_hz) + 2)
-    kinds = rng.choice(3, size=seg.size, p=[0.8, 0.15, 0.05])   # walk, stop, turn in place
+    kinds = rng.choice(3, size=seg.size, p=[0.8, 0.15, 0.05])  # walk, stop, turn in place
     kind = np.repeat(kinds, seg)[:n]
     speed = np.where(kind == 0, speed_mps * (0.7 + 0.6 * rng.random()), 0.0)
     speed = speed * (1 + 0.1 * np.sin(np.arange(n) * dt * 0.7))
@@ -30,8 +31,11 @@ def walk(rng: np.random.Generator, n: int, rate_hz: float = 20.0,
     starts = np.zeros(n, bool)
     starts[np.cumsum(seg)[np.cumsum(seg) < n]] = True
     in_corner = np.convolve(starts, np.ones(int(rate_hz)), mode="full")[:n] > 0
-    turn = (np.where(kind == 2, 0.8, 0.0) + np.where(kind == 0, weave, 0.0)
-            + np.where(in_corner & (kind == 0), corner, 0.0))
+    turn = (
+        np.where(kind == 2, 0.8, 0.0)
+        + np.where(kind == 0, weave, 0.0)
+        + np.where(in_corner & (kind == 0), corner, 0.0)
+    )
     yaw = np.cumsum(turn * dt) + rng.uniform(-np.pi, np.pi)
     x = np.cumsum(speed * np.cos(yaw) * dt) + rng.normal(0, 0.002, n)
     y = np.cumsum(speed * np.sin(yaw) * dt) + rng.normal(0, 0.002, n)
@@ -48,20 +52,35 @@ def write_store(root: Path, trajs: list[Traj], rate_hz: float = 20.0) -> Path:
         stamp = (np.arange(n) * (1e9 / rate_hz)).astype(np.int64) + 1_000_000_000
         rpy = np.stack([np.zeros(n), np.zeros(n), yaw], axis=1)
         xyz = np.stack([x, y, np.zeros(n)], axis=1)
-        table = poses_table(stamp, xyz, rpy_to_quat(0.0, 0.0, yaw), rpy,
-                            np.full(n, 64), np.full(n, 48))
+        table = poses_table(
+            stamp, xyz, rpy_to_quat(0.0, 0.0, yaw), rpy, np.full(n, 64), np.full(n, 48)
+        )
         (root / traj_id).mkdir(exist_ok=True)
         write_table_atomic(table, root / traj_id / POSES_FILE)
-        rows.append({"traj_id": traj_id, "source": f"{group}.bag", "source_group": group,
-                     "robot": "spot", "n_frames": n, "duration_s": n / rate_hz,
-                     "path_length_m": float(np.hypot(np.diff(x), np.diff(y)).sum()),
-                     "rate_hz": rate_hz})
+        rows.append(
+            {
+                "traj_id": traj_id,
+                "source": f"{group}.bag",
+                "source_group": group,
+                "robot": "spot",
+                "n_frames": n,
+                "duration_s": n / rate_hz,
+                "path_length_m": float(np.hypot(np.diff(x), np.diff(y)).sum()),
+                "rate_hz": rate_hz,
+            }
+        )
     pd.DataFrame(rows).to_parquet(root / INDEX_FILE)
     return root
 
 
-def walking_store(root: Path, n_groups: int = 6, segs_per_group: int = 2, n_frames: int = 300,
-                  seed: int = 0, rate_hz: float = 20.0) -> Path:
+def walking_store(
+    root: Path,
+    n_groups: int = 6,
+    segs_per_group: int = 2,
+    n_frames: int = 300,
+    seed: int = 0,
+    rate_hz: float = 20.0,
+) -> Path:
     """A small corpus of walking trajectories, ``segs_per_group`` segments per bag."""
     rng = np.random.default_rng(seed)
     trajs: list[Traj] = []

@@ -19,8 +19,10 @@ def poses(groups: list[str], n: int = 30) -> sampling.Poses:
 
 
 @FAST
-@given(w=st.tuples(*[st.sampled_from([0.0, 0.5, 1.0, 3.0])] * 3).filter(lambda w: sum(w) > 0),
-       seed=st.integers(0, 1000))
+@given(
+    w=st.tuples(*[st.sampled_from([0.0, 0.5, 1.0, 3.0])] * 3).filter(lambda w: sum(w) > 0),
+    seed=st.integers(0, 1000),
+)
 def test_modalities_follow_the_weights(w: tuple[float, float, float], seed: int) -> None:
     m = augment.assign_modalities(6000, w, np.random.default_rng(seed))
     for mod, weight in zip((4, 5, 6), w, strict=True):
@@ -34,15 +36,16 @@ def test_modalities_follow_the_weights(w: tuple[float, float, float], seed: int)
 def test_negatives_come_from_another_group_of_the_same_split(seed: int, frac: float) -> None:
     groups = ["a", "a", "b", "c", "d", "d", "e"]
     p = poses(groups)
-    traj_split = np.array([0, 0, 0, 1, 1, 1, 0], np.int8)     # train a,b,e; val c,d
+    traj_split = np.array([0, 0, 0, 1, 1, 1, 0], np.int8)  # train a,b,e; val c,d
     rng = np.random.default_rng(seed)
     n = 3000
     traj = rng.integers(0, len(groups), n)
     goal_t = rng.integers(0, 30, n)
     modality = rng.choice(np.array([4, 5, 6], np.int8), n)
     eligible = rng.random(n) < 0.8
-    neg = augment.cross_trajectory_negatives(p, traj, goal_t, modality, eligible, traj_split,
-                                             frac, np.random.default_rng(seed))
+    neg = augment.cross_trajectory_negatives(
+        p, traj, goal_t, modality, eligible, traj_split, frac, np.random.default_rng(seed)
+    )
     g = np.array(groups)
     assert not (neg.is_negative & ((modality == 4) | ~eligible)).any()
     rows = neg.is_negative
@@ -61,9 +64,16 @@ def test_negative_goal_frames_are_uniform_over_other_groups() -> None:
     p = sampling.make_poses(["t0", "t1", "t2"], ["a", "b", "c"], z, z, z)
     n = 30000
     neg = augment.cross_trajectory_negatives(
-        p, np.zeros(n, np.int64), np.zeros(n, np.int64), np.full(n, 6, np.int8),
-        np.ones(n, bool), np.zeros(3, np.int8), 1.0, np.random.default_rng(1))
-    share_t1 = (neg.goal_traj == 1).mean()            # 30 of the 90 other-group frames
+        p,
+        np.zeros(n, np.int64),
+        np.zeros(n, np.int64),
+        np.full(n, 6, np.int8),
+        np.ones(n, bool),
+        np.zeros(3, np.int8),
+        1.0,
+        np.random.default_rng(1),
+    )
+    share_t1 = (neg.goal_traj == 1).mean()  # 30 of the 90 other-group frames
     assert abs(share_t1 - 1 / 3) < 0.02 and not (neg.goal_traj == 0).any()
 
 
@@ -71,8 +81,15 @@ def test_single_group_split_gets_no_negatives_and_is_counted() -> None:
     p = poses(["a", "a", "b"])
     traj = np.array([0, 1, 0, 1, 2])
     neg = augment.cross_trajectory_negatives(
-        p, traj, np.zeros(5, np.int64), np.full(5, 5, np.int8), np.ones(5, bool),
-        np.array([1, 1, 0], np.int8), 1.0, np.random.default_rng(0))
+        p,
+        traj,
+        np.zeros(5, np.int64),
+        np.full(5, 5, np.int8),
+        np.ones(5, bool),
+        np.array([1, 1, 0], np.int8),
+        1.0,
+        np.random.default_rng(0),
+    )
     assert not neg.is_negative.any()
     assert neg.impossible == 5 and sorted(neg.impossible_splits) == [0, 1]
 

@@ -45,8 +45,13 @@ def test_manifest_content_and_counts(store: Path, tmp_path: Path) -> None:
     assert c["stop_rows"] == (df["target"] == "goal_reached").sum() > 0
     assert c["negatives"] == (df["target"] == "goal_unreachable").sum() > 0
     assert c["candidates"] == c["frames"] == 12 * 400
-    assert (c["candidates"] - c["dropped_short_horizon"] - c["dropped_redraw_exhausted"]
-            - c["dropped_behind"] - c["dropped_rotation"]) * 2 == c["rows"]
+    assert (
+        c["candidates"]
+        - c["dropped_short_horizon"]
+        - c["dropped_redraw_exhausted"]
+        - c["dropped_behind"]
+        - c["dropped_rotation"]
+    ) * 2 == c["rows"]
     assert sum(s["rows"] for s in c["per_split"].values()) == len(df)
     assert c["per_split"]["val"]["eval_subset"] == df["eval_subset"].sum() == 500
     assert set(df["split"]) == {"train", "val"}
@@ -85,10 +90,21 @@ def test_every_shipped_recipe_loads(store: Path) -> None:
         assert tuple(int(w) for w in cfg.mix) == tuple(int(ch) for ch in mix)
 
 
-def test_bad_config_reports_every_problem(store: Path, tmp_path: Path,
-                                          capsys: pytest.CaptureFixture[str]) -> None:
-    rc = run_build(store, tmp_path / "m.parquet", "--mix", "0,0,0", "--neg-frac", "1.5",
-                   "--val-frac", "-0.1", "--stride", "0")
+def test_bad_config_reports_every_problem(
+    store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = run_build(
+        store,
+        tmp_path / "m.parquet",
+        "--mix",
+        "0,0,0",
+        "--neg-frac",
+        "1.5",
+        "--val-frac",
+        "-0.1",
+        "--stride",
+        "0",
+    )
     err = capsys.readouterr().err
     assert rc == 2
     for needle in ("all zero", "neg_frac", "val_frac", "stride"):
@@ -101,8 +117,9 @@ def test_bad_config_reports_every_problem(store: Path, tmp_path: Path,
     assert not (tmp_path / "m.parquet").exists()
 
 
-def test_wrong_corpus_and_existing_output(store: Path, tmp_path: Path,
-                                          capsys: pytest.CaptureFixture[str]) -> None:
+def test_wrong_corpus_and_existing_output(
+    store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     recipe = tmp_path / "r.toml"
     recipe.write_text('corpus = "tokenwalker"\n')
     assert run_build(store, tmp_path / "m.parquet", "--recipe", str(recipe)) == 2
@@ -115,8 +132,7 @@ def test_wrong_corpus_and_existing_output(store: Path, tmp_path: Path,
     assert list(tmp_path.glob(".tmp-*")) == []
 
 
-def test_half_written_store_is_refused(tmp_path: Path,
-                                       capsys: pytest.CaptureFixture[str]) -> None:
+def test_half_written_store_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     root = tmp_path / "scand"
     (root / ".tmp-bag0_seg0-123").mkdir(parents=True)
     assert run_build(root, tmp_path / "m.parquet") == 2
@@ -125,7 +141,8 @@ def test_half_written_store_is_refused(tmp_path: Path,
 
 
 def test_short_trajectories_warned_and_no_samples_is_an_error(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     rng = np.random.default_rng(0)
     x = np.cumsum(np.full(300, 0.05))
     long = ("bag0_seg0", "bag0", x, np.zeros(300), np.zeros(300))

@@ -18,7 +18,7 @@ def test_behind_threshold_is_strict() -> None:
 
 def test_rotation_applies_to_stop_rows_only_and_wraps() -> None:
     stop = np.array([True, True, False, True, True])
-    dyaw = np.array([0.6, 0.5, 3.0, -0.6, 2 * np.pi + 0.1])   # the last is a 0.1 rad turn
+    dyaw = np.array([0.6, 0.5, 3.0, -0.6, 2 * np.pi + 0.1])  # the last is a 0.1 rad turn
     got = filters.rotation_in_place(stop, dyaw, np.deg2rad(30))
     assert got.tolist() == [True, False, False, True, False]
 

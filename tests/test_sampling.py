@@ -18,7 +18,7 @@ def corpus(seed: int, n_traj: int = 3, n_frames: int = 200, noise: bool = True) 
     for i in range(n_traj):
         x, y, yaw = walk(rng, n_frames + 37 * i)
         if not noise:
-            x, y = np.round(x, 1), np.round(y, 1)      # exact repeats: ties and standstills
+            x, y = np.round(x, 1), np.round(y, 1)  # exact repeats: ties and standstills
         xs.append(x)
         ys.append(y)
         yaws.append(yaw)
@@ -26,8 +26,9 @@ def corpus(seed: int, n_traj: int = 3, n_frames: int = 200, noise: bool = True) 
     return sampling.make_poses(ids, [f"g{i}" for i in range(n_traj)], xs, ys, yaws)
 
 
-def brute_first(p: sampling.Poses, base: int, first: int, last: int, thr2: float,
-                inclusive: bool) -> int:
+def brute_first(
+    p: sampling.Poses, base: int, first: int, last: int, thr2: float, inclusive: bool
+) -> int:
     for j in range(first, last + 1):
         d2 = (p.x_m[j] - p.x_m[base]) ** 2 + (p.y_m[j] - p.y_m[base]) ** 2
         if d2 >= thr2 if inclusive else d2 > thr2:
@@ -48,8 +49,10 @@ def test_first_exceeding_matches_brute_force(seed: int, noise: bool, inclusive: 
     j_tie = np.minimum(base + 5, p.last[traj])
     thr2 = np.where(tie, sampling.displacement_sq_m2(p, base, j_tie), thr**2)
     got = sampling.first_exceeding(p, base, base + 1, p.last[traj], thr2, inclusive=inclusive)
-    want = [brute_first(p, int(b), int(b) + 1, int(e), float(h), inclusive)
-            for b, e, h in zip(base, p.last[traj], thr2, strict=True)]
+    want = [
+        brute_first(p, int(b), int(b) + 1, int(e), float(h), inclusive)
+        for b, e, h in zip(base, p.last[traj], thr2, strict=True)
+    ]
     assert got.tolist() == want
 
 
@@ -71,9 +74,11 @@ def test_waypoints_in_the_body_frame() -> None:
     expect = np.zeros(16)
     expect[0::2] = 0.4 * np.arange(1, 9)
     np.testing.assert_allclose(wp[0], expect, atol=1e-12)
-    assert np.isnan(wp[1]).all()                     # 40 + 32 > 59: not 8 future waypoints
+    assert np.isnan(wp[1]).all()  # 40 + 32 > 59: not 8 future waypoints
     assert sampling.has_waypoints(p, np.array([0, 0]), np.array([27, 28]), 4).tolist() == [
-        True, False]
+        True,
+        False,
+    ]
 
 
 @FAST
@@ -81,15 +86,15 @@ def test_waypoints_in_the_body_frame() -> None:
 def test_distance_goals_are_first_frames_beyond_a_drawn_d(seed: int) -> None:
     p = corpus(seed, n_frames=400)
     traj, t = sampling.candidate_frames(p, 5)
-    goal, redraws = sampling.distance_goals(p, traj, t, 0.5, 14.0, 3,
-                                            np.random.default_rng(seed))
+    goal, redraws = sampling.distance_goals(p, traj, t, 0.5, 14.0, 3, np.random.default_rng(seed))
     assert redraws >= 0
     for j, tt, g in zip(traj, t, goal, strict=True):
         if g < 0:
             continue
         b = p.starts[j] + tt
-        d = np.hypot(p.x_m[b:p.starts[j] + g + 1] - p.x_m[b], p.y_m[b:p.starts[j] + g + 1]
-                     - p.y_m[b])
+        d = np.hypot(
+            p.x_m[b : p.starts[j] + g + 1] - p.x_m[b], p.y_m[b : p.starts[j] + g + 1] - p.y_m[b]
+        )
         between = d[1:-1].max(initial=0.0)
         assert g > tt
         assert max(between, 0.5) < min(d[-1], 14.0)
@@ -98,10 +103,11 @@ def test_distance_goals_are_first_frames_beyond_a_drawn_d(seed: int) -> None:
 
 
 def test_distance_goal_dropped_when_trajectory_too_short() -> None:
-    n = 50    # 50 frames of 1 cm: 0.49 m, never beyond d >= 0.5 m
+    n = 50  # 50 frames of 1 cm: 0.49 m, never beyond d >= 0.5 m
     p = sampling.make_poses(["a"], ["g"], [np.arange(n) * 0.01], [np.zeros(n)], [np.zeros(n)])
-    goal, redraws = sampling.distance_goals(p, np.zeros(3, np.int64), np.arange(3), 0.5, 14.0,
-                                            4, np.random.default_rng(0))
+    goal, redraws = sampling.distance_goals(
+        p, np.zeros(3, np.int64), np.arange(3), 0.5, 14.0, 4, np.random.default_rng(0)
+    )
     assert goal.tolist() == [-1, -1, -1]
     assert redraws == 3 * 4
 
@@ -123,22 +129,27 @@ def test_stop_goals_stay_within_the_radius(seed: int, radius: float) -> None:
     g = sampling.stop_goals(p, traj, t, radius, np.random.default_rng(seed))
     for j, tt, gg in zip(traj, t, g, strict=True):
         b = p.starts[j]
-        d = np.hypot(p.x_m[b + tt:b + gg + 1] - p.x_m[b + tt], p.y_m[b + tt:b + gg + 1]
-                     - p.y_m[b + tt])
+        d = np.hypot(
+            p.x_m[b + tt : b + gg + 1] - p.x_m[b + tt], p.y_m[b + tt : b + gg + 1] - p.y_m[b + tt]
+        )
         assert gg >= tt and (d < radius).all()
 
 
 def test_stop_goals_spread_over_a_standstill() -> None:
     n = 100
     p = sampling.make_poses(["a"], ["g"], [np.zeros(n)], [np.zeros(n)], [np.zeros(n)])
-    g = sampling.stop_goals(p, np.zeros(2000, np.int64), np.zeros(2000, np.int64), 0.5,
-                            np.random.default_rng(0))
-    assert g.min() == 0 and g.max() == n - 1         # uniform over the whole standstill
+    g = sampling.stop_goals(
+        p, np.zeros(2000, np.int64), np.zeros(2000, np.int64), 0.5, np.random.default_rng(0)
+    )
+    assert g.min() == 0 and g.max() == n - 1  # uniform over the whole standstill
 
 
 @FAST
-@given(t=st.lists(st.integers(0, 50), min_size=1, max_size=20), h=st.integers(0, 5),
-       delta=st.integers(1, 3))
+@given(
+    t=st.lists(st.integers(0, 50), min_size=1, max_size=20),
+    h=st.integers(0, 5),
+    delta=st.integers(1, 3),
+)
 def test_history_indices(t: list[int], h: int, delta: int) -> None:
     got = sampling.history_indices(np.array(t, dtype=np.int64), h, delta)
     assert got.shape == (len(t), h)

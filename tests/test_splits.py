@@ -12,13 +12,18 @@ FAST = settings(max_examples=30, deadline=None, derandomize=True)
 
 
 @FAST
-@given(n=st.integers(1, 60), frac=st.floats(0.0, 1.0), seed=st.integers(0, 100),
-       perm_seed=st.integers(0, 100))
-def test_split_depends_on_names_and_seed_only(n: int, frac: float, seed: int,
-                                              perm_seed: int) -> None:
+@given(
+    n=st.integers(1, 60),
+    frac=st.floats(0.0, 1.0),
+    seed=st.integers(0, 100),
+    perm_seed=st.integers(0, 100),
+)
+def test_split_depends_on_names_and_seed_only(
+    n: int, frac: float, seed: int, perm_seed: int
+) -> None:
     groups = [f"bag_{i}" for i in range(n)]
     a = splits.assign_groups(groups, seed, frac, False)
-    shuffled = list(np.random.default_rng(perm_seed).permutation(groups)) * 2   # order, repeats
+    shuffled = list(np.random.default_rng(perm_seed).permutation(groups)) * 2  # order, repeats
     assert splits.assign_groups([str(g) for g in shuffled], seed, frac, False) == a
     n_val = sum(v == splits.VAL for v in a.values())
     assert n_val == splits.n_val_groups(n, frac)
@@ -30,16 +35,24 @@ def test_split_depends_on_names_and_seed_only(n: int, frac: float, seed: int,
 
 def test_val_fraction_rule_and_val_only() -> None:
     assert splits.n_val_groups(124, 0.1) == 12
-    assert splits.n_val_groups(5, 0.1) == 1          # at least one val group
-    assert splits.n_val_groups(1, 0.1) == 0          # a single group stays in train
+    assert splits.n_val_groups(5, 0.1) == 1  # at least one val group
+    assert splits.n_val_groups(1, 0.1) == 0  # a single group stays in train
     assert splits.n_val_groups(3, 1.0) == 3
     assert set(splits.assign_groups(["a", "b", "c"], 0, 0.1, True).values()) == {splits.VAL}
 
 
 def test_other_seed_other_split() -> None:
     groups = [f"g{i}" for i in range(40)]
-    seen = {tuple(sorted(g for g, s in splits.assign_groups(groups, seed, 0.1, False).items()
-                         if s == splits.VAL)) for seed in range(5)}
+    seen = {
+        tuple(
+            sorted(
+                g
+                for g, s in splits.assign_groups(groups, seed, 0.1, False).items()
+                if s == splits.VAL
+            )
+        )
+        for seed in range(5)
+    }
     assert len(seen) == 5
 
 
@@ -51,10 +64,14 @@ def _rows(rng: np.random.Generator, n: int, weights: tuple[float, ...]) -> tuple
 
 
 @FAST
-@given(seed=st.integers(0, 1000), n=st.integers(0, 3000),
-       w=st.sampled_from([(1, 1, 1), (1, 0, 1), (0, 1, 0), (5, 1, 1), (1, 1, 0.02)]))
-def test_eval_subset_is_balanced_and_keeps_stop_rows(seed: int, n: int,
-                                                     w: tuple[float, ...]) -> None:
+@given(
+    seed=st.integers(0, 1000),
+    n=st.integers(0, 3000),
+    w=st.sampled_from([(1, 1, 1), (1, 0, 1), (0, 1, 0), (5, 1, 1), (1, 1, 0.02)]),
+)
+def test_eval_subset_is_balanced_and_keeps_stop_rows(
+    seed: int, n: int, w: tuple[float, ...]
+) -> None:
     rng = np.random.default_rng(seed)
     modality, target = _rows(rng, n, w)
     is_val = rng.random(n) < 0.7

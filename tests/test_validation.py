@@ -26,8 +26,9 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def manifest(store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("m") / "scand_d_h2_m111.parquet"
-    assert main(["build", "--frames", str(store), "--out", str(out), "--quiet",
-                 "--history", "2"]) == 0
+    assert (
+        main(["build", "--frames", str(store), "--out", str(out), "--quiet", "--history", "2"]) == 0
+    )
     return out
 
 
@@ -35,17 +36,25 @@ def failed(manifest: Path, store: Path) -> set[str]:
     return {c.name for c in run_checks(manifest, store) if not c.ok}
 
 
-@pytest.mark.parametrize("flags", [[], ["--sampler", "frame"], ["--no-flip", "--stride", "3"],
-                                   ["--mix", "0,0,1", "--neg-frac", "0.5", "--history", "4"],
-                                   ["--val-only"]])
+@pytest.mark.parametrize(
+    "flags",
+    [
+        [],
+        ["--sampler", "frame"],
+        ["--no-flip", "--stride", "3"],
+        ["--mix", "0,0,1", "--neg-frac", "0.5", "--history", "4"],
+        ["--val-only"],
+    ],
+)
 def test_built_manifests_pass(store: Path, tmp_path: Path, flags: list[str]) -> None:
     out = tmp_path / "m.parquet"
     assert main(["build", "--frames", str(store), "--out", str(out), "--quiet", *flags]) == 0
     assert failed(out, store) == set()
 
 
-def test_cli_summary_json_and_exit_status(manifest: Path, store: Path,
-                                          capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_summary_json_and_exit_status(
+    manifest: Path, store: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["validate", str(manifest), "--frames", str(store)]) == 0
     out = capsys.readouterr().out
     assert "[PASS] distance_rule" in out and "checks passed" in out and "[FAIL]" not in out
@@ -78,6 +87,7 @@ def test_edited_waypoint_fails_waypoints(manifest: Path, store: Path, tmp_path: 
         values = col.values.to_numpy(zero_copy_only=False).copy()
         values[7 * 16 + 5] += 0.25
         return pa.FixedSizeListArray.from_arrays(pa.array(values), 16, mask=col.is_null())
+
     assert "waypoints" in failed(edit(manifest, tmp_path, "waypoints", change), store)
 
 
@@ -86,6 +96,7 @@ def test_edited_split_fails_splits(manifest: Path, store: Path, tmp_path: Path) 
         s = col.to_pylist()
         s[11] = "val" if s[11] == "train" else "train"
         return pa.array(s, pa.string())
+
     assert "splits" in failed(edit(manifest, tmp_path, "split", change), store)
 
 
@@ -96,16 +107,19 @@ def test_edited_goal_t_fails_goal_checks(manifest: Path, store: Path, tmp_path: 
         g = col.to_numpy().copy()
         g[row] += 3
         return pa.array(g)
+
     bad = failed(edit(manifest, tmp_path, "goal_t", change), store)
     assert "goal_geometry" in bad and "flip_twins" in bad
 
 
-def test_goal_t_moved_with_its_geometry_fails_distance_rule(manifest: Path, store: Path,
-                                                            tmp_path: Path) -> None:
+def test_goal_t_moved_with_its_geometry_fails_distance_rule(
+    manifest: Path, store: Path, tmp_path: Path
+) -> None:
     # A consistent edit (goal and its geometry recomputed) still breaks "first frame beyond d".
     from gemnav_data import sampling
     from gemnav_data.build import load_poses
     from gemnav_data.framestore import open_store
+
     poses = load_poses(open_store(store))
     tab = pq.read_table(manifest)
     df = tab.to_pandas()
@@ -125,11 +139,15 @@ def test_goal_t_moved_with_its_geometry_fails_distance_rule(manifest: Path, stor
     dy = df["goal_dyaw_rad"].to_numpy().copy()
     dy[rows] = np.mod(sgn * dyaw + np.pi, 2 * np.pi) - np.pi
     meta = tab.schema.metadata[META_KEY]
-    for name, arr in (("goal_t", pa.array(g.astype(np.int32))),
-                      ("goal_xy", pa.FixedSizeListArray.from_arrays(
-                          pa.array(gx.astype(np.float32).reshape(-1)), 2)),
-                      ("goal_dist_m", pa.array(dd.astype(np.float32))),
-                      ("goal_dyaw_rad", pa.array(dy.astype(np.float32)))):
+    for name, arr in (
+        ("goal_t", pa.array(g.astype(np.int32))),
+        (
+            "goal_xy",
+            pa.FixedSizeListArray.from_arrays(pa.array(gx.astype(np.float32).reshape(-1)), 2),
+        ),
+        ("goal_dist_m", pa.array(dd.astype(np.float32))),
+        ("goal_dyaw_rad", pa.array(dy.astype(np.float32))),
+    ):
         tab = tab.set_column(tab.schema.get_field_index(name), name, arr)
     out = tmp_path / "moved.parquet"
     pq.write_table(tab.replace_schema_metadata({META_KEY: meta}), out)
@@ -142,6 +160,7 @@ def test_dropped_flip_twin_fails_flip_twins(manifest: Path, store: Path, tmp_pat
         k = np.ones(n, bool)
         k[21] = False
         return k
+
     bad = failed(edit(manifest, tmp_path, "rows", keep), store)
     assert "flip_twins" in bad
 
@@ -151,18 +170,21 @@ def test_other_edits_fail_their_checks(manifest: Path, store: Path, tmp_path: Pa
         s = col.to_numpy().copy()
         s[5] = s[6]
         return pa.array(s)
+
     assert failed(edit(manifest, tmp_path, "sample_id", dup_id), store) == {"sample_id"}
 
     def short_history(col: pa.Array) -> pa.Array:
         h = col.to_pylist()
         h[3] = h[3][:1]
         return pa.array(h, pa.list_(pa.int32()))
+
     assert "history" in failed(edit(manifest, tmp_path, "history", short_history), store)
 
     def eval_train(col: pa.Array) -> pa.Array:
         e = col.to_numpy(zero_copy_only=False).copy()
         e[:] = False
         return pa.array(e)
+
     assert failed(edit(manifest, tmp_path, "eval_subset", eval_train), store) == {"eval_subset"}
 
     df = pq.read_table(manifest, columns=["traj_id", "target"]).to_pandas()
@@ -170,7 +192,11 @@ def test_other_edits_fail_their_checks(manifest: Path, store: Path, tmp_path: Pa
 
     def same_group_goal(col: pa.Array) -> pa.Array:
         g = col.to_pylist()
-        g[neg] = df["traj_id"][neg].replace("_seg0", "_seg1") if g[neg] != df["traj_id"][
-            neg].replace("_seg0", "_seg1") else df["traj_id"][neg].replace("_seg1", "_seg0")
+        g[neg] = (
+            df["traj_id"][neg].replace("_seg0", "_seg1")
+            if g[neg] != df["traj_id"][neg].replace("_seg0", "_seg1")
+            else df["traj_id"][neg].replace("_seg1", "_seg0")
+        )
         return pa.array(g, pa.string())
+
     assert "negatives" in failed(edit(manifest, tmp_path, "goal_traj_id", same_group_goal), store)
