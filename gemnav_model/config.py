@@ -1,0 +1,220 @@
+"""The training config: one frozen dataclass, loadable from a recipe TOML, overridable by flags.
+
+A recipe is a flat TOML table whose keys are ``TrainConfig`` fields (``gemnav-train --help``
+lists them with their meaning). Precedence: command-line flag > recipe > default. The whole
+config is validated before any model or manifest is opened, and every problem is reported at
+once. ``{h}`` in a manifest name or ``init_adapter`` is replaced by the history depth, so one
+phase recipe serves the h = 0, 2 and 4 chains.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+from gemnav_model.errors import GemNavModelError
+from gemnav_model.images import CROP_MODES
+from gemnav_model.loading import SOFT_TOKEN_BUDGETS
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training phase. Field comments are the ``--help`` text."""
+
+    model: str = ""  # local Gemma 4 checkpoint folder (e.g. Gemma-4-E2B-it, or make-tiny's)
+    manifests: tuple[str, ...] = ()  # manifest files; relative names resolve under manifest_dir
+    mix_weights: tuple[float, ...] = ()  # per-manifest sampling weights (empty: all 1), e.g. 1,3
+    frames: tuple[str, ...] = ("frames",)  # frame stores: corpus folders or folders above <corpus>/
+    manifest_dir: str = "manifests"  # where relative manifest names are looked up
+    runs_dir: str = "runs"  # where a bare init_adapter name is looked up
+    out: str = ""  # RUN_DIR this phase writes
+    name: str = ""  # phase name recorded in gemnav.json (default: the RUN_DIR name)
+    split: str = "train"  # manifest split trained on
+    steps: int = 40_000  # optimiser steps (fixed budget)
+    grad_accum: int = 1  # micro-batches (of 1 sample) per optimiser step
+    lr: float = 1e-4  # AdamW peak learning rate
+    warmup_steps: int = 500  # linear warm-up from 0 to lr, then constant
+    weight_decay: float = 0.0  # AdamW weight decay (the paper gives none)
+    max_grad_norm: float = 1.0  # gradient clipping (0 disables)
+    lambda_aux: float = 0.1  # weight of the soft-decoded regression loss (0: CE only)
+    lora_rank: int = 32  # LoRA r
+    lora_alpha: int = 16  # LoRA alpha
+    lora_dropout: float = 0.0  # LoRA dropout
+    init_adapter: str = ""  # warm start from this run folder's adapter (fresh optimiser)
+    history: int = -1  # history depth h; -1 takes it from the manifest
+    crop: str = "stretch"  # stretch | top | center (appendix "Crop-mode ablation")
+    image_size: int = 224  # square input size, pixels
+    max_soft_tokens: int = 0  # image-token budget (70/140/280/560/1120); 0: the model folder's
+    seed: int = 0  # data order and LoRA init
+    save_every: int = 1000  # resumable checkpoint every N steps (0: only at the end)
+    log_every: int = 10  # metrics.jsonl line every N steps
+    num_workers: int = 2  # DataLoader worker processes
+    device: str = "auto"  # auto | cpu | cuda | cuda:N
+    dtype: str = "auto"  # auto (bf16 on GPU, fp32 on CPU) | float32 | bfloat16
+    grad_checkpointing: str = "auto"  # auto (on GPU) | on | off
+
+    def as_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+FIELD_TYPES: dict[str, Any] = dict(get_type_hints(TrainConfig))
+VALID_KEYS = tuple(FIELD_TYPES)
+_HELP: dict[str, str] = {}
+
+
+def field_help() -> dict[str, str]:
+    """Each field's comment in the class body, for ``--help``."""
+    if not _HELP:
+        import inspect
+
+        for line in inspect.getsource(TrainConfig).splitlines():
+            name, _, rest = line.strip().partition(":")
+            if name in FIELD_TYPES and "#" in rest:
+                _HELP[name] = rest.split("#", 1)[1].strip()
+    return _HELP
+
+
+def _coerce(key: str, value: Any, problems: list[str], where: str) -> Any:
+    typ = FIELD_TYPES[key]
+    if get_origin(typ) is tuple:
+        inner = get_args(typ)[0]
+        items = value.split(",") if isinstance(value, str) else value
+        if not isinstance(items, list | tuple):
+            problems.append(f"{where}{key}: expected a list, got {value!r}")
+            return None
+        try:
+            return tuple(
+                inner(x.strip()) if isinstance(x, str) else inner(x) for x in items if x != ""
+            )
+        except (TypeError, ValueError):
+            problems.append(f"{where}{key}: expected a list of {inner.__name__}, got {value!r}")
+            return None
+    if typ is float and isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    if not isinstance(value, typ) or (typ is int and isinstance(value, bool)):
+        problems.append(f"{where}{key}: expected {typ.__name__}, got {value!r}")
+        return None
+    return value
+
+
+def read_recipe(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise GemNavModelError(f"{path}: recipe not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise GemNavModelError(f"{path}: not valid TOML ({exc})") from exc
+    return data
+
+
+def resolve(
+    recipe: dict[str, Any] | None, flags: dict[str, Any], source: str = "recipe"
+) -> TrainConfig:
+    """Defaults < recipe < flags (flags given as None are absent); validated in full."""
+    problems: list[str] = []
+    values: dict[str, Any] = {}
+    for where, layer in ((f"{source}: ", recipe or {}), ("flag --", flags)):
+        unknown = sorted(k for k in layer if k not in FIELD_TYPES)
+        if unknown:
+            problems.append(
+                f"{where.rstrip(': -')}: unknown keys {unknown}; "
+                f"valid keys: {', '.join(VALID_KEYS)}"
+            )
+        for k, v in layer.items():
+            if k in FIELD_TYPES and v is not None:
+                coerced = _coerce(k, v, problems, where)
+                if coerced is not None:
+                    values[k] = coerced
+    if problems:
+        raise GemNavModelError("invalid training config:\n  " + "\n  ".join(problems))
+    cfg = TrainConfig(**values)
+    if cfg.history >= 0:
+        h = cfg.history
+        cfg = dataclasses.replace(
+            cfg,
+            manifests=tuple(m.replace("{h}", str(h)) for m in cfg.manifests),
+            init_adapter=cfg.init_adapter.replace("{h}", str(h)),
+        )
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: TrainConfig) -> None:
+    p: list[str] = []
+    if not cfg.model:
+        p.append("model: required (--model DIR)")
+    if not cfg.manifests:
+        p.append("manifests: at least one manifest required (--manifest M)")
+    if any("{h}" in m for m in (*cfg.manifests, cfg.init_adapter)):
+        p.append("manifests/init_adapter use {h}: set history (--history H)")
+    if cfg.mix_weights and len(cfg.mix_weights) != len(cfg.manifests):
+        p.append(f"mix_weights: {len(cfg.mix_weights)} weights for {len(cfg.manifests)} manifests")
+    if any(w <= 0 for w in cfg.mix_weights):
+        p.append(f"mix_weights: must be positive, got {list(cfg.mix_weights)}")
+    if not cfg.out:
+        p.append("out: required (--out RUN_DIR)")
+    for key in ("steps", "grad_accum", "image_size", "log_every"):
+        if getattr(cfg, key) < 1:
+            p.append(f"{key}: must be >= 1, got {getattr(cfg, key)}")
+    for key in (
+        "warmup_steps",
+        "save_every",
+        "num_workers",
+        "lora_dropout",
+        "weight_decay",
+        "max_grad_norm",
+        "lambda_aux",
+    ):
+        if getattr(cfg, key) < 0:
+            p.append(f"{key}: must be >= 0, got {getattr(cfg, key)}")
+    if cfg.lr <= 0:
+        p.append(f"lr: must be > 0, got {cfg.lr}")
+    if cfg.lora_rank < 1 or cfg.lora_alpha <= 0:
+        p.append(f"lora_rank/lora_alpha: must be positive, got {cfg.lora_rank}/{cfg.lora_alpha}")
+    if cfg.history < -1:
+        p.append(f"history: must be >= 0 (or -1 for the manifest's), got {cfg.history}")
+    if cfg.crop not in CROP_MODES:
+        p.append(f"crop: must be one of {CROP_MODES}, got {cfg.crop!r}")
+    if cfg.max_soft_tokens and cfg.max_soft_tokens not in SOFT_TOKEN_BUDGETS:
+        p.append(
+            f"max_soft_tokens: must be 0 or one of {SOFT_TOKEN_BUDGETS}, got {cfg.max_soft_tokens}"
+        )
+    if cfg.grad_checkpointing not in ("auto", "on", "off"):
+        p.append(f"grad_checkpointing: auto | on | off, got {cfg.grad_checkpointing!r}")
+    if cfg.dtype not in ("auto", "float32", "fp32", "bfloat16", "bf16"):
+        p.append(f"dtype: auto | float32 | bfloat16, got {cfg.dtype!r}")
+    if not (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:")):
+        p.append(f"device: auto | cpu | cuda | cuda:N, got {cfg.device!r}")
+    if p:
+        raise GemNavModelError("invalid training config:\n  " + "\n  ".join(p))
+
+
+def resolve_paths(cfg: TrainConfig) -> tuple[list[Path], Path | None]:
+    """Manifest paths (relative names under manifest_dir) and the warm-start run folder."""
+    manifests = []
+    for m in cfg.manifests:
+        p = Path(m)
+        manifests.append(p if p.is_absolute() or p.exists() else Path(cfg.manifest_dir) / p)
+    init = None
+    if cfg.init_adapter:
+        p = Path(cfg.init_adapter)
+        init = p if p.is_absolute() or p.exists() else Path(cfg.runs_dir) / p
+    return manifests, init
+
+
+def diff(a: TrainConfig, b: TrainConfig) -> list[str]:
+    da, db = a.as_dict(), b.as_dict()
+    return [f"{k}: {da[k]!r} vs {db[k]!r}" for k in da if da[k] != db[k]]
+
+
+def from_dict(d: dict[str, Any], source: str) -> TrainConfig:
+    return resolve(d, {}, source=source)
+
+
+def weights(cfg: TrainConfig) -> tuple[float, ...]:
+    return cfg.mix_weights or tuple(1.0 for _ in cfg.manifests)

@@ -1,0 +1,435 @@
+"""The one linear trainer: a manifest mix in, a LoRA adapter run folder out.
+
+Order of work (every bad input is reported before the first training step):
+1. config validated; the model folder, tokenizer (69 reserved tokens) and every manifest's
+   frames checked; a warm-start run's base model, token mapping and LoRA shape checked;
+2. model loaded (bf16 + gradient checkpointing on GPU, fp32 on CPU), LoRA applied to the
+   language tower, the warm-start adapter copied in, trainable parameters printed;
+3. AdamW with linear warm-up then constant lr, batch 1 per device, ``grad_accum`` micro-batches
+   per step, a fixed step budget; samples in the seeded order of ``schedule.sample_order``,
+   rank r of W taking every W-th (DDP via torchrun);
+4. every ``save_every`` steps a checkpoint (adapter, optimiser, scheduler, RNG, data position);
+   ``--resume`` restarts from the latest one and reproduces the uninterrupted run;
+5. the adapter in peft's format in RUN_DIR, beside gemnav.json (see run.py) and metrics.jsonl.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from contextlib import nullcontext
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from peft import set_peft_model_state_dict
+from torch.utils.data import ConcatDataset, DataLoader
+from tqdm import tqdm
+
+from gemnav_data.framestore import write_json_atomic
+from gemnav_model import config as configmod
+from gemnav_model.checkpoint import (
+    STATE_FILE,
+    latest_checkpoint,
+    save_checkpoint,
+    set_rng_state,
+    truncate_metrics,
+)
+from gemnav_model.config import TrainConfig
+from gemnav_model.dataset import ManifestDataset, collate_single, model_inputs
+from gemnav_model.errors import GemNavModelError
+from gemnav_model.loading import load_model, load_processor, model_fingerprint, resolve_dtype
+from gemnav_model.lora import (
+    LoraSettings,
+    apply_lora,
+    count_trainable,
+    expected_trainable_params,
+    load_adapter_weights,
+    read_adapter_config,
+)
+from gemnav_model.loss import total_loss
+from gemnav_model.prompt import IGNORE_INDEX
+from gemnav_model.run import (
+    CHECKPOINTS_DIR,
+    METRICS_FILE,
+    RUN_CONFIG_FILE,
+    RUN_INFO_FILE,
+    check_compatible,
+    file_fingerprint,
+    write_run_info,
+)
+from gemnav_model.schedule import sample_order, shard
+from gemnav_model.tokens import TokenMap
+
+
+class _SimulatedKillError(Exception):
+    """Raised by the test hook ``stop_after`` to simulate a kill after a given step."""
+
+
+@dataclass(frozen=True)
+class Dist:
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed() -> Dist:
+    """torchrun sets WORLD_SIZE/RANK/LOCAL_RANK; without them this is a single process."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return Dist()
+    import torch.distributed as dist
+
+    backend = "nccl" if torch.cuda.is_available() else "gloo"
+    if not dist.is_initialized():
+        dist.init_process_group(backend=backend)
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    if torch.cuda.is_available():
+        torch.cuda.set_device(local)
+    return Dist(rank=dist.get_rank(), world=dist.get_world_size(), local_rank=local)
+
+
+def pick_device(cfg: TrainConfig, d: Dist) -> torch.device:
+    if cfg.device == "auto":
+        return (
+            torch.device(f"cuda:{d.local_rank}")
+            if torch.cuda.is_available()
+            else torch.device("cpu")
+        )
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        raise GemNavModelError(f"device {cfg.device!r} asked for, but no CUDA device is available")
+    return torch.device(f"cuda:{d.local_rank}" if cfg.device == "cuda" else cfg.device)
+
+
+def lr_factor(step: int, warmup_steps: int) -> float:
+    """Linear warm-up over the first ``warmup_steps`` optimiser steps (step 0 already > 0)."""
+    return 1.0 if warmup_steps <= 0 else min(1.0, (step + 1) / warmup_steps)
+
+
+# --- checks and data (everything before the model is loaded) -----------------------------
+
+
+@dataclass
+class Prepared:
+    cfg: TrainConfig
+    out: Path
+    manifests: list[Path]
+    datasets: list[ManifestDataset]
+    processor: Any
+    token_map: TokenMap
+    history: int
+    base_fingerprint: str
+    init_dir: Path | None
+    init_info: dict[str, Any] | None
+
+
+def prepare_run_dir(cfg: TrainConfig, resume: bool, overwrite: bool, d: Dist) -> Path:
+    out = Path(cfg.out)
+    cfg_path = out / RUN_CONFIG_FILE
+    if resume:
+        if not cfg_path.is_file():
+            raise GemNavModelError(
+                f"{out}: nothing to resume (no {RUN_CONFIG_FILE}); start it without --resume"
+            )
+        saved = configmod.from_dict(json.loads(cfg_path.read_text()), source=str(cfg_path))
+        changed = configmod.diff(saved, cfg)
+        if changed:
+            raise GemNavModelError(
+                f"{out}: --resume with a different config than the run's: " + "; ".join(changed)
+            )
+        return out
+    made = [p.name for p in (cfg_path, out / RUN_INFO_FILE, out / CHECKPOINTS_DIR) if p.exists()]
+    if made and not overwrite:
+        raise GemNavModelError(
+            f"{out}: already holds a run ({', '.join(made)}); pass --resume to continue it or "
+            "--overwrite to start over"
+        )
+    if d.main:
+        if made:
+            for p in (out / CHECKPOINTS_DIR,):
+                shutil.rmtree(p, ignore_errors=True)
+            for name in (RUN_CONFIG_FILE, RUN_INFO_FILE, METRICS_FILE):
+                (out / name).unlink(missing_ok=True)
+        out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def prepare(
+    cfg: TrainConfig, resume: bool = False, overwrite: bool = False, d: Dist | None = None
+) -> Prepared:
+    """All checks that need no model weights: folders, tokenizer, manifests, frames, adapter."""
+    d = d or Dist()
+    manifests, init_dir = configmod.resolve_paths(cfg)
+    missing = [str(m) for m in manifests if not m.is_file()]
+    if missing:
+        raise GemNavModelError(
+            f"manifests not found: {missing} (manifest_dir {cfg.manifest_dir!r})"
+        )
+    processor = load_processor(cfg.model, max_soft_tokens=cfg.max_soft_tokens or None)
+    token_map = TokenMap.from_tokenizer(processor.tokenizer, source=f"{cfg.model} tokenizer")
+    history = None if cfg.history < 0 else cfg.history
+    datasets = [
+        ManifestDataset(
+            m,
+            cfg.frames,
+            processor,
+            token_map,
+            crop=cfg.crop,
+            image_size=cfg.image_size,
+            split=cfg.split,
+            history=history,
+        )
+        for m in manifests
+    ]
+    depths = sorted({ds.history for ds in datasets})
+    if len(depths) != 1:
+        raise GemNavModelError(
+            f"manifests mix history depths {depths}: {[str(m) for m in manifests]}"
+        )
+    base_fp = model_fingerprint(cfg.model)
+    init_info = None
+    if init_dir is not None:
+        if not init_dir.is_dir():
+            raise GemNavModelError(
+                f"init_adapter {cfg.init_adapter!r}: run folder {init_dir} not found"
+            )
+        init_info = check_compatible(init_dir, base_fp, token_map)
+        read_adapter_config(init_dir)
+    out = prepare_run_dir(cfg, resume, overwrite, d)
+    return Prepared(
+        cfg, out, manifests, datasets, processor, token_map, depths[0], base_fp, init_dir, init_info
+    )
+
+
+# --- the loop ------------------------------------------------------------------------------
+
+
+def train(
+    cfg: TrainConfig,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    stop_after: int | None = None,
+    log: Any = None,
+) -> Path:
+    """Run one phase; returns RUN_DIR. ``stop_after`` (tests) aborts after that step."""
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    d = init_distributed()
+    prep = prepare(cfg, resume=resume, overwrite=overwrite, d=d)
+    if d.world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()  # every rank has checked the run folder before rank 0 writes into it
+    out = prep.out
+    if d.main and not resume:
+        write_json_atomic(cfg.as_dict(), out / RUN_CONFIG_FILE)
+    device = pick_device(cfg, d)
+    dtype = resolve_dtype(device, cfg.dtype)
+
+    model = load_model(cfg.model, device=device, dtype=dtype)
+    use_ckpt = cfg.grad_checkpointing == "on" or (
+        cfg.grad_checkpointing == "auto" and device.type == "cuda"
+    )
+    if use_ckpt:
+        model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+    settings = LoraSettings(rank=cfg.lora_rank, alpha=cfg.lora_alpha, dropout=cfg.lora_dropout)
+    torch.manual_seed(cfg.seed)  # LoRA A matrices are drawn here
+    peft_model = apply_lora(model, settings)
+    if prep.init_dir is not None:
+        load_adapter_weights(peft_model, prep.init_dir, settings)
+    n_train = count_trainable(peft_model)
+    n_expected = expected_trainable_params(model.config.get_text_config(), cfg.lora_rank)
+    if d.main:
+        log(
+            f"gemnav-train: trainable parameters {n_train:,} (LoRA r={cfg.lora_rank} on the "
+            f"language tower; expected from the config {n_expected:,}); device {device}, {dtype}, "
+            f"gradient checkpointing {'on' if use_ckpt else 'off'}"
+        )
+    if n_train != n_expected:
+        raise GemNavModelError(
+            f"trainable parameters {n_train} differ from the config's {n_expected}"
+        )
+    params = [p for p in peft_model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg.warmup_steps))
+
+    start_step = 0
+    metrics_path = out / METRICS_FILE
+    if resume:
+        ckpt = latest_checkpoint(out)
+        if ckpt is not None:
+            state = torch.load(ckpt / STATE_FILE, map_location=device, weights_only=False)
+            set_peft_model_state_dict(peft_model, state["adapter"])
+            opt.load_state_dict(state["optimizer"])
+            sched.load_state_dict(state["scheduler"])
+            set_rng_state(state["rng"])
+            saved_world = int(state.get("world_size", 1))
+            if saved_world != d.world:
+                raise GemNavModelError(
+                    f"{ckpt}: saved by {saved_world} processes, resumed with {d.world}; the data "
+                    "order is split per process, so resume with the same number of processes"
+                )
+            start_step = int(state["step"])
+            log(f"gemnav-train: resuming {out} at step {start_step} (checkpoint {ckpt.name})")
+        else:
+            log(f"gemnav-train: {out} has no checkpoint yet; starting from step 0")
+        if d.main:
+            truncate_metrics(metrics_path, start_step)
+    elif d.main:
+        metrics_path.write_text("")
+
+    concat: ConcatDataset[dict[str, torch.Tensor]] = ConcatDataset(prep.datasets)
+    offsets = np.cumsum([0] + [len(ds) for ds in prep.datasets])[:-1]
+    per_rank = cfg.steps * cfg.grad_accum
+    order = sample_order(
+        [len(ds) for ds in prep.datasets], configmod.weights(cfg), per_rank * d.world, cfg.seed
+    )
+    mine = shard(order, d.rank, d.world)
+    flat = (offsets[mine[:, 0]] + mine[:, 1]).tolist()
+    loader = DataLoader(
+        concat,
+        batch_size=1,
+        sampler=flat[start_step * cfg.grad_accum :],
+        num_workers=cfg.num_workers,
+        collate_fn=collate_single,
+        persistent_workers=False,
+        prefetch_factor=2 if cfg.num_workers else None,
+    )
+    train_model: Any = peft_model
+    if d.world > 1:
+        train_model = torch.nn.parallel.DistributedDataParallel(
+            peft_model, device_ids=[d.local_rank] if device.type == "cuda" else None
+        )
+    train_model.train()
+
+    batches = iter(loader)
+    bar = tqdm(
+        total=cfg.steps,
+        initial=start_step,
+        disable=not d.main,
+        desc=cfg.name or out.name,
+        dynamic_ncols=True,
+    )
+    t_log, n_since = time.perf_counter(), 0
+    for step in range(start_step, cfg.steps):
+        lr_now = sched.get_last_lr()[0]
+        sums = torch.zeros(3, dtype=torch.float64)
+        for micro in range(cfg.grad_accum):
+            batch = next(batches)
+            n_target = int((batch["labels"] != IGNORE_INDEX).sum())
+            sync = micro == cfg.grad_accum - 1 or d.world == 1
+            ctx = train_model.no_sync() if not sync else nullcontext()
+            with ctx:
+                output = train_model(
+                    **model_inputs(batch, device, dtype), logits_to_keep=n_target + 1
+                )
+                parts = total_loss(
+                    output.logits,
+                    batch["labels"].to(device),
+                    batch["is_trajectory"].to(device),
+                    batch["waypoints"].to(device),
+                    prep.token_map,
+                    cfg.lambda_aux,
+                )
+                (parts.loss / cfg.grad_accum).backward()
+            sums += torch.tensor(
+                [float(parts.loss.detach()), float(parts.ce.detach()), float(parts.aux.detach())],
+                dtype=torch.float64,
+            )
+        if cfg.max_grad_norm > 0:
+            torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+        opt.step()
+        sched.step()
+        opt.zero_grad(set_to_none=True)
+        n_since += cfg.grad_accum * d.world
+        means = _mean_over_ranks(sums / cfg.grad_accum, d)
+        done = step + 1
+        bar.update(1)
+        bar.set_postfix(loss=f"{means[0]:.4f}")
+        if d.main and (done % cfg.log_every == 0 or done == cfg.steps):
+            now = time.perf_counter()
+            row = {
+                "step": done,
+                "loss": means[0],
+                "loss_ce": means[1],
+                "loss_aux": means[2],
+                "lr": lr_now,
+                "samples_per_s": n_since / max(now - t_log, 1e-9),
+            }
+            with metrics_path.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+            t_log, n_since = now, 0
+        if cfg.save_every and done % cfg.save_every == 0 and done < cfg.steps and d.main:
+            save_checkpoint(out, done, peft_model, opt, sched, done * cfg.grad_accum, d.world)
+        if stop_after is not None and done >= stop_after:
+            bar.close()
+            raise _SimulatedKillError(f"stopped after step {done}")
+    bar.close()
+    if d.main:
+        peft_model.save_pretrained(str(out))
+        write_run_info(out, run_info(prep, n_train))
+        log(f"gemnav-train: wrote adapter and {RUN_INFO_FILE} to {out}")
+    if d.world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+        dist.destroy_process_group()
+    return out
+
+
+def _mean_over_ranks(values: torch.Tensor, d: Dist) -> list[float]:
+    if d.world > 1:
+        import torch.distributed as dist
+
+        t = values.clone().to(
+            torch.device(f"cuda:{d.local_rank}") if torch.cuda.is_available() else "cpu"
+        )
+        dist.all_reduce(t)
+        values = t.cpu() / d.world
+    return [float(v) for v in values]
+
+
+def run_info(prep: Prepared, n_trainable: int) -> dict[str, Any]:
+    cfg = prep.cfg
+    return {
+        "name": cfg.name or prep.out.name,
+        "config": cfg.as_dict(),
+        "token_map": prep.token_map.to_json(),
+        "crop": cfg.crop,
+        "image_size": cfg.image_size,
+        "max_soft_tokens": int(prep.processor.image_processor.max_soft_tokens),
+        "history": prep.history,
+        "base_model": {
+            "path": str(Path(cfg.model).resolve()),
+            "fingerprint": prep.base_fingerprint,
+        },
+        "manifests": [
+            {
+                "path": str(m.resolve()),
+                "fingerprint": file_fingerprint(m),
+                "weight": w,
+                "rows": len(ds),
+                "split": cfg.split,
+            }
+            for m, ds, w in zip(prep.manifests, prep.datasets, configmod.weights(cfg), strict=True)
+        ],
+        "init_adapter": None
+        if prep.init_dir is None
+        else {"path": str(prep.init_dir.resolve()), "name": (prep.init_info or {}).get("name")},
+        "lora": {
+            "rank": cfg.lora_rank,
+            "alpha": cfg.lora_alpha,
+            "dropout": cfg.lora_dropout,
+            "trainable_params": n_trainable,
+        },
+        "steps": cfg.steps,
+    }

@@ -1,0 +1,68 @@
+#!/usr/bin/env bash
+# The four-phase warm-start chain of the paper (appendix "Implementation Details"), one history
+# depth at a time, each phase loading the previous phase's adapter by name:
+#
+#   seed  fresh LoRA, ego-only (0,0,1)                     recipes/train/$CHAIN/seed.toml
+#   A     fresh LoRA, pose + ego (1,0,1)  (comparator)     recipes/train/$CHAIN/A.toml
+#   B     warm from seed, (1,0,1)                          recipes/train/$CHAIN/B.toml
+#   C1    warm from B, modality 5 (0,1,0)                  recipes/train/$CHAIN/C1.toml
+#   C2    warm from C1, all three (1,1,1): the deployable  recipes/train/$CHAIN/C2.toml
+#
+# Usage:
+#   bash scripts/chain.sh MODEL_DIR H [STEPS] [FRAMES_DIR] [MANIFEST_DIR] [RUNS_DIR]
+#     MODEL_DIR     local Gemma 4 folder (Gemma-4-E2B-it, or `gemnav-model make-tiny DIR`)
+#     H             history depth: 0, 2 or 4 (manifests scand_d_h{H}_m*.parquet)
+#     STEPS         steps per phase (default: the recipes' 40000); a few for the tiny model
+#     FRAMES_DIR    folder holding the corpus frame stores, e.g. data/frames (default: frames)
+#     MANIFEST_DIR  default: manifests
+#     RUNS_DIR      default: runs; phases go to RUNS_DIR/${CHAIN}_h${H}_${CROP}/{seed,A,B,C1,C2}
+#   Environment:
+#     CHAIN=chain   recipe set: chain (distance sampler) or frame (frame-mode sampler ablation)
+#     CROP=stretch  crop mode for every phase: stretch, top or center (crop-mode ablation)
+#     EXTRA="..."   more gemnav-train flags for every phase (e.g. "--num-workers 4")
+#     TRAIN=gemnav-train   the trainer; several GPUs: TRAIN="torchrun --nproc-per-node 4 $(command -v gemnav-train)"
+#
+# Rerunning the same command continues a chain: finished phases (gemnav.json present) are skipped
+# and an interrupted phase resumes from its last checkpoint.
+set -euo pipefail
+
+if [[ $# -lt 2 ]]; then
+    sed -n '2,27p' "$0" >&2
+    exit 2
+fi
+MODEL_DIR=$1
+H=$2
+STEPS=${3:-}
+FRAMES_DIR=${4:-frames}
+MANIFEST_DIR=${5:-manifests}
+RUNS_DIR=${6:-runs}
+CHAIN=${CHAIN:-chain}
+CROP=${CROP:-stretch}
+TRAIN=${TRAIN:-gemnav-train}
+read -r -a EXTRA_ARGS <<< "${EXTRA:-}"
+
+HERE=$(cd "$(dirname "$0")/.." && pwd)
+RECIPES="$HERE/recipes/train/$CHAIN"
+CHAIN_DIR="$RUNS_DIR/${CHAIN}_h${H}_${CROP}"
+[[ -d "$RECIPES" ]] || { echo "chain.sh: no recipe set $RECIPES (CHAIN=chain|frame)" >&2; exit 2; }
+mkdir -p "$CHAIN_DIR"
+
+phase() {
+    local name=$1 out="$CHAIN_DIR/$1" resume=()
+    if [[ -f "$out/gemnav.json" ]]; then
+        echo "chain.sh: $out is done, skipping" >&2
+        return
+    fi
+    [[ -f "$out/config.json" ]] && resume=(--resume)
+    echo "chain.sh: phase $name -> $out" >&2
+    # shellcheck disable=SC2086  # TRAIN may be a command with arguments
+    $TRAIN --recipe "$RECIPES/$name.toml" --history "$H" --model "$MODEL_DIR" \
+        --frames "$FRAMES_DIR" --manifest-dir "$MANIFEST_DIR" --runs-dir "$CHAIN_DIR" \
+        --out "$out" --crop "$CROP" ${STEPS:+--steps "$STEPS"} \
+        ${resume[@]+"${resume[@]}"} ${EXTRA_ARGS[@]+"${EXTRA_ARGS[@]}"}
+}
+
+for name in seed A B C1 C2; do
+    phase "$name"
+done
+echo "chain.sh: done; deployable adapter: $CHAIN_DIR/C2" >&2

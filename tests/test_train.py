@@ -1,0 +1,279 @@
+"""The trainer: loss goes down, run folder contents, exact resume, warm-start checks, bad input."""
+# Fixtures are imported from model_fixtures and rebound as test arguments:
+# ruff: noqa: F401, F811
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from model_fixtures import data_dir, tiny_dir, tiny_processor, token_map, write_test_manifest
+from peft import PeftModel
+from safetensors.torch import load_file
+
+from gemnav_model import config as configmod
+from gemnav_model.cli import train_main
+from gemnav_model.dataset import ManifestDataset, collate_single, model_inputs
+from gemnav_model.errors import GemNavModelError
+from gemnav_model.loading import load_model
+from gemnav_model.lora import LoraSettings, apply_lora
+from gemnav_model.loss import total_loss
+from gemnav_model.schedule import sample_order, shard
+from gemnav_model.tiny import make_tiny
+from gemnav_model.train import _SimulatedKillError, lr_factor, train
+
+QUIET: Any = lambda msg: None  # noqa: E731
+
+
+@pytest.fixture(scope="module")
+def pose_data(data_dir: Path, tmp_path_factory) -> Path:
+    """One image per sample (pose goals, h = 0) keeps each step around a second on this CPU."""
+    root = tmp_path_factory.mktemp("pose")
+    write_test_manifest(root / "pose.parquet", n_rows=8, modalities=(4,), seed=3)
+    return root
+
+
+def _cfg(
+    tiny_dir: Path, data_dir: Path, pose_data: Path, out: Path, **kw: Any
+) -> configmod.TrainConfig:
+    base = {
+        "model": str(tiny_dir),
+        "manifests": ["pose.parquet"],
+        "manifest_dir": str(pose_data),
+        "frames": str(data_dir / "frames"),
+        "out": str(out),
+        "steps": 4,
+        "warmup_steps": 2,
+        "lr": 1e-3,
+        "num_workers": 0,
+        "log_every": 1,
+        "save_every": 2,
+        "runs_dir": str(out.parent),
+    }
+    return configmod.resolve(base, kw)
+
+
+def test_a_few_steps_lower_the_loss_on_a_fixed_batch(
+    data_dir: Path,
+    pose_data: Path,
+    tiny_dir: Path,
+    tiny_processor,
+    token_map,
+) -> None:
+    ds = ManifestDataset(pose_data / "pose.parquet", data_dir / "frames", tiny_processor, token_map)
+    batch = collate_single([ds[0]])
+    torch.manual_seed(0)
+    model = apply_lora(load_model(tiny_dir), LoraSettings())
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=5e-3)
+    losses = []
+    for _ in range(6):
+        out = model(**model_inputs(batch, "cpu", torch.float32), logits_to_keep=19)
+        parts = total_loss(
+            out.logits, batch["labels"], batch["is_trajectory"], batch["waypoints"], token_map
+        )
+        parts.loss.backward()
+        opt.step()
+        opt.zero_grad()
+        losses.append(float(parts.loss.detach()))
+    assert losses[-1] < losses[0] - 0.5, losses
+
+
+def _adapter(run: Path) -> dict[str, torch.Tensor]:
+    return load_file(str(run / "adapter_model.safetensors"))
+
+
+def _metrics(run: Path) -> list[dict[str, Any]]:
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    for r in rows:
+        r.pop("samples_per_s")  # wall-clock: the only field allowed to differ
+    return rows
+
+
+@pytest.fixture(scope="module")
+def straight_run(tiny_dir: Path, data_dir: Path, pose_data: Path, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "straight"
+    return train(_cfg(tiny_dir, data_dir, pose_data, out), log=QUIET)
+
+
+def test_run_folder(straight_run: Path, tiny_dir: Path, token_map) -> None:
+    info = json.loads((straight_run / "gemnav.json").read_text())
+    assert info["token_map"] == token_map.to_json()
+    assert info["history"] == 0 and info["crop"] == "stretch" and info["max_soft_tokens"] == 70
+    assert info["base_model"]["path"] == str(tiny_dir.resolve()) and len(info["manifests"]) == 1
+    assert info["manifests"][0]["fingerprint"] and info["config"]["steps"] == 4
+    assert info["lora"]["trainable_params"] == 129_024
+    rows = json.loads(
+        "[" + ",".join((straight_run / "metrics.jsonl").read_text().splitlines()) + "]"
+    )
+    assert [r["step"] for r in rows] == [1, 2, 3, 4]
+    assert set(rows[0]) == {"step", "loss", "loss_ce", "loss_aux", "lr", "samples_per_s"}
+    assert [r["lr"] for r in rows] == pytest.approx(
+        [5e-4, 1e-3, 1e-3, 1e-3]
+    )  # linear warm-up over 2
+    # peft's own loader reads the adapter; weights differ from the fresh init after training.
+    peft_model = PeftModel.from_pretrained(load_model(tiny_dir), str(straight_run))
+    lora_b = [p for n, p in peft_model.named_parameters() if "lora_B" in n]
+    assert lora_b and any(float(p.abs().sum()) > 0 for p in lora_b)
+
+
+def test_resume_equals_an_uninterrupted_run(
+    straight_run: Path,
+    tiny_dir: Path,
+    data_dir: Path,
+    pose_data: Path,
+) -> None:
+    out = straight_run.parent / "killed"
+    cfg = _cfg(tiny_dir, data_dir, pose_data, out)
+    with pytest.raises(_SimulatedKillError):
+        train(cfg, stop_after=3, log=QUIET)  # checkpoint at step 2, step 3 logged, then "killed"
+    assert not (out / "gemnav.json").exists() and (out / "checkpoints" / "step_00000002").is_dir()
+    with pytest.raises(GemNavModelError, match="already holds a run"):
+        train(cfg, log=QUIET)
+    with pytest.raises(GemNavModelError, match="different config than the run's: steps"):
+        train(_cfg(tiny_dir, data_dir, pose_data, out, steps=5), resume=True, log=QUIET)
+    train(cfg, resume=True, log=QUIET)
+    a, b = _adapter(straight_run), _adapter(out)
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert _metrics(out) == _metrics(straight_run)
+
+
+def test_warm_start_checks_model_and_token_mapping(
+    straight_run: Path,
+    tiny_dir: Path,
+    data_dir: Path,
+    pose_data: Path,
+    tmp_path: Path,
+) -> None:
+    warm = tmp_path / "warm"
+    cfg = _cfg(
+        tiny_dir,
+        data_dir,
+        pose_data,
+        warm,
+        init_adapter=straight_run.name,
+        steps=1,
+        lr=1e-12,
+        runs_dir=str(straight_run.parent),
+    )
+    train(cfg, log=QUIET)
+    a, b = _adapter(straight_run), _adapter(warm)
+    # lr 1e-12 for one step: the warm run's adapter is the loaded one to within float noise.
+    assert all(torch.allclose(a[k], b[k], atol=1e-9) for k in a)
+    other_model = make_tiny(tmp_path / "other", seed=1)
+    with pytest.raises(GemNavModelError, match=r"trained on base model .* fingerprint"):
+        train(
+            _cfg(other_model, data_dir, pose_data, tmp_path / "x", init_adapter=str(straight_run)),
+            log=QUIET,
+        )
+    tampered = tmp_path / "tampered"
+    shutil.copytree(straight_run, tampered)
+    info = json.loads((tampered / "gemnav.json").read_text())
+    info["token_map"]["roles"]["eot_traj"]["id"] = 3
+    (tampered / "gemnav.json").write_text(json.dumps(info))
+    with pytest.raises(GemNavModelError, match="token mapping differs"):
+        train(
+            _cfg(tiny_dir, data_dir, pose_data, tmp_path / "y", init_adapter=str(tampered)),
+            log=QUIET,
+        )
+    assert (
+        not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    )  # nothing written, no step run
+
+
+def test_bad_inputs_fail_before_any_step(
+    tiny_dir: Path,
+    data_dir: Path,
+    pose_data: Path,
+    tmp_path: Path,
+) -> None:
+    few = make_tiny(tmp_path / "few", n_unused=40)
+    with pytest.raises(GemNavModelError, match="has 40 reserved <unusedN> tokens, GemNav needs 69"):
+        train(_cfg(few, data_dir, pose_data, tmp_path / "r1"), log=QUIET)
+    not_gemma = tmp_path / "notgemma"
+    not_gemma.mkdir()
+    (not_gemma / "config.json").write_text('{"model_type": "qwen2"}')
+    with pytest.raises(GemNavModelError, match="model_type is 'qwen2'"):
+        train(_cfg(not_gemma, data_dir, pose_data, tmp_path / "r2"), log=QUIET)
+    frames = tmp_path / "frames"
+    shutil.copytree(data_dir / "frames", frames)
+    shutil.rmtree(frames / "synth" / "traj01" / "frames")
+    with pytest.raises(GemNavModelError, match="frames it needs are missing"):
+        train(
+            configmod.resolve(
+                _cfg(tiny_dir, data_dir, pose_data, tmp_path / "r3").as_dict(),
+                {"frames": str(frames)},
+            ),
+            log=QUIET,
+        )
+    assert not any((tmp_path / r).exists() for r in ("r1", "r2", "r3"))
+
+
+def test_recipe_errors_and_flags(tmp_path: Path, capsys) -> None:
+    recipe = tmp_path / "bad.toml"
+    recipe.write_text('model = "m"\nlearning_rate = 1e-4\nsteps = "ten"\n')
+    with pytest.raises(GemNavModelError) as err:
+        configmod.resolve(configmod.read_recipe(recipe), {}, source=str(recipe))
+    msg = str(err.value)
+    assert "unknown keys ['learning_rate']" in msg and "valid keys: model, manifests" in msg
+    assert "steps: expected int, got 'ten'" in msg  # every problem at once
+    assert train_main(["--recipe", str(recipe)]) == 2
+    assert "gemnav-train: error: invalid training config" in capsys.readouterr().err
+    good = tmp_path / "good.toml"
+    good.write_text(
+        'model = "m"\nmanifests = ["a_h{h}.parquet"]\nout = "o"\nsteps = 10\nlr = 2e-4\n'
+    )
+    cfg = configmod.resolve(configmod.read_recipe(good), {"steps": 3, "history": 2})
+    assert cfg.steps == 3 and cfg.lr == 2e-4 and cfg.manifests == ("a_h2.parquet",)
+    with pytest.raises(GemNavModelError, match=r"use \{h\}: set history"):
+        configmod.resolve(configmod.read_recipe(good), {})
+
+
+def test_schedule_mix_and_sharding() -> None:
+    order = sample_order([5, 7], [1, 3], 4000, seed=0)
+    assert np.array_equal(order, sample_order([5, 7], [1, 3], 4000, seed=0))
+    share = np.mean(order[:, 0] == 1)
+    assert 0.72 < share < 0.78  # 1:3 weighting
+    rows0 = order[order[:, 0] == 0, 1]
+    assert sorted(rows0[:5].tolist()) == list(range(5))  # every row once per epoch
+    assert np.array_equal(sample_order([5, 7], [1, 3], 100, seed=0), order[:100])  # prefix-stable
+    world = 3
+    shards = [shard(order, r, world) for r in range(world)]
+    assert sum(len(s) for s in shards) == len(order)
+    for r, s in enumerate(shards):
+        assert np.array_equal(s, order[r::world])
+    assert np.array_equal(shard(order, 0, 1), order)
+    with pytest.raises(GemNavModelError):
+        shard(order, 3, 3)
+    assert [lr_factor(s, 500) for s in (0, 249, 499, 10_000)] == [1 / 500, 0.5, 1.0, 1.0]
+
+
+def test_every_shipped_recipe_resolves() -> None:
+    root = Path(__file__).resolve().parents[1] / "recipes" / "train"
+    recipes = sorted(root.rglob("*.toml"))
+    assert {p.parent.name for p in recipes} >= {"chain", "frame", "ablations"}
+    for path in recipes:
+        cfg = configmod.resolve(
+            configmod.read_recipe(path), {"model": "m", "out": "o", "history": 0}, source=str(path)
+        )
+        assert cfg.lr == 1e-4 and cfg.warmup_steps == 500 and cfg.steps == 40_000
+        assert all("{h}" not in m for m in cfg.manifests)
+    seed = configmod.read_recipe(root / "chain" / "seed.toml")
+    assert seed["manifests"] == ["scand_d_h{h}_m001.parquet"] and "init_adapter" not in seed
+    chain = {p: configmod.read_recipe(root / "chain" / f"{p}.toml") for p in ("A", "B", "C1", "C2")}
+    assert [chain[p].get("init_adapter") for p in chain] == [None, "seed", "B", "C1"]
+    assert [chain[p]["manifests"] for p in chain] == [
+        ["scand_d_h{h}_m101.parquet"],
+        ["scand_d_h{h}_m101.parquet"],
+        ["scand_d_h{h}_m010.parquet"],
+        ["scand_d_h{h}_m111.parquet"],
+    ]
+    mix = configmod.resolve(
+        configmod.read_recipe(root / "ablations" / "mix_scand_tw.toml"), {"model": "m", "out": "o"}
+    )
+    assert mix.mix_weights == (1.0, 3.0) and mix.history == 2
