@@ -1,0 +1,170 @@
+"""``gemnav-data inspect MANIFEST``: a summary a person reads in ten seconds.
+
+Rows by split x modality x target, what each filter dropped, goal-distance and waypoint-extent
+statistics, trajectories per split, the build config. ``--json`` prints the same facts for
+machines; ``--plot PNG`` draws a goal-distance histogram, a body-frame waypoint scatter and a few
+sample cards (current image, goal image, waypoints from above).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from gemnav_data.errors import GemNavDataError
+from gemnav_data.manifest import MODALITIES, MODALITY_NAMES, TARGETS, read_manifest
+
+SPLITS = ("train", "val")
+CONFIG_KEYS = ("sampler", "history", "mix", "seed", "val_frac", "flip", "neg_frac", "stop_frac",
+               "stride", "sigma_frames", "d_min_m", "d_max_m", "goal_radius_m", "val_only")
+
+
+def _stats(values: np.ndarray) -> dict[str, float | int]:
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return {"n": 0}
+    q = np.quantile(v, [0.0, 0.05, 0.5, 0.95, 1.0])
+    return {"n": int(v.size), "min": float(q[0]), "p5": float(q[1]), "median": float(q[2]),
+            "mean": float(v.mean()), "p95": float(q[3]), "max": float(q[4])}
+
+
+def waypoint_array(df: pd.DataFrame) -> np.ndarray:
+    """Waypoints as a float array (rows, 8, 2); NaN where a row has none."""
+    out = np.full((len(df), 8, 2), np.nan, dtype=np.float64)
+    has = df["waypoints"].notna().to_numpy()
+    if has.any():
+        out[has] = np.stack(list(df.loc[has, "waypoints"])).reshape(-1, 8, 2)
+    return out
+
+
+def summarize(path: str | Path) -> dict[str, Any]:
+    """Every fact the text summary shows, as plain JSON-able data."""
+    df, meta = read_manifest(path)
+    table: dict[str, dict[str, dict[str, int]]] = {}
+    for split in SPLITS:
+        s = df[df["split"] == split]
+        table[split] = {
+            MODALITY_NAMES[m]: {t: int(((s["modality"] == m) & (s["target"] == t)).sum())
+                                for t in TARGETS}
+            for m in MODALITIES
+        }
+    wp = waypoint_array(df)
+    traj = df["target"].to_numpy() == "trajectory"
+    final = wp[traj, -1, :]
+    per_split = {
+        split: {
+            "rows": int((df["split"] == split).sum()),
+            "trajectories": int(df.loc[df["split"] == split, "traj_id"].nunique()),
+            "eval_subset": int((df["eval_subset"] & (df["split"] == split)).sum()),
+            "flipped": int((df["flip"] & (df["split"] == split)).sum()),
+        }
+        for split in SPLITS
+    }
+    counts = meta.get("counts", {})
+    dropped = {k.removeprefix("dropped_"): v for k, v in counts.items()
+               if k.startswith("dropped_") and isinstance(v, int)}
+    config = meta.get("config", {})
+    return {
+        "file": str(path),
+        "schema_version": meta.get("schema_version"),
+        "rows": len(df),
+        "corpus": sorted(df["corpus"].unique().tolist()),
+        "frame_store": meta.get("frame_store", {}),
+        "config": {k: config[k] for k in CONFIG_KEYS if k in config},
+        "rows_by_split_modality_target": table,
+        "per_split": per_split,
+        "dropped": dropped,
+        "counts": {k: counts[k] for k in ("candidates", "stop_rows", "negatives", "flips",
+                                           "redraws") if k in counts},
+        "goal_dist_m": {t: _stats(df.loc[df["target"] == t, "goal_dist_m"].to_numpy(np.float64))
+                        for t in TARGETS},
+        "waypoint_extent_m": {
+            "final_x": _stats(final[:, 0]), "final_y": _stats(final[:, 1]),
+            "max_abs_y": float(np.nanmax(np.abs(wp[..., 1]))) if np.isfinite(wp).any() else None,
+        },
+    }
+
+
+def _fmt_stats(s: dict[str, Any]) -> str:
+    if not s.get("n"):
+        return "n=0"
+    return (f"n={s['n']:<7} min {s['min']:6.2f}  median {s['median']:6.2f}  "
+            f"mean {s['mean']:6.2f}  p95 {s['p95']:6.2f}  max {s['max']:6.2f}")
+
+
+def render_text(info: dict[str, Any]) -> str:
+    fingerprint = info["frame_store"].get("fingerprint", "?")
+    lines = [f"{info['file']}  (schema v{info['schema_version']}, corpus "
+             f"{', '.join(info['corpus'])}, frame store {fingerprint})"]
+    cfg = info["config"]
+    lines.append("config: " + "  ".join(f"{k}={cfg[k]}" for k in cfg))
+    lines.append("")
+    head = f"{'split':<6} {'modality':<9}" + "".join(f"{t:>18}" for t in TARGETS) + f"{'total':>9}"
+    lines.append(head)
+    for split, mods in info["rows_by_split_modality_target"].items():
+        for mod, by_t in mods.items():
+            total = sum(by_t.values())
+            lines.append(f"{split:<6} {mod:<9}" + "".join(f"{by_t[t]:>18}" for t in TARGETS)
+                         + f"{total:>9}")
+    lines.append(f"{'all':<16}" + " " * 54 + f"{info['rows']:>9}")
+    lines.append("")
+    for split, d in info["per_split"].items():
+        lines.append(f"{split:<6} {d['rows']:>8} rows  {d['trajectories']:>5} trajectories  "
+                     f"{d['eval_subset']:>4} in eval_subset  {d['flipped']:>8} flipped")
+    if info["dropped"]:
+        lines.append("dropped: " + ", ".join(f"{k} {v}" for k, v in info["dropped"].items()))
+    if info["counts"]:
+        lines.append("counts:  " + ", ".join(f"{k} {v}" for k, v in info["counts"].items()))
+    lines.append("")
+    lines.append("goal distance (m)")
+    for t, s in info["goal_dist_m"].items():
+        lines.append(f"  {t:<17} {_fmt_stats(s)}")
+    ext = info["waypoint_extent_m"]
+    lines.append("final waypoint, trajectory rows (m, body frame)")
+    lines.append(f"  {'x (forward)':<17} {_fmt_stats(ext['final_x'])}")
+    lines.append(f"  {'y (left)':<17} {_fmt_stats(ext['final_y'])}")
+    return "\n".join(lines)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("manifest", help="manifest .parquet file")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--plot", metavar="PNG", help="write a figure: goal distances, waypoints, cards")
+    p.add_argument("--frames", help="frame store FRAMES/<corpus> (images on the sample cards)")
+    p.add_argument("--cards", type=int, default=5, help="number of sample cards in --plot")
+    p.add_argument("--seed", type=int, default=0, help="which rows the cards show")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --plot file")
+
+
+def run(args: argparse.Namespace) -> int:
+    info = summarize(args.manifest)
+    if args.json:
+        json.dump(info, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(render_text(info))
+    if args.plot:
+        out = Path(args.plot)
+        if out.exists() and not args.overwrite:
+            raise GemNavDataError(f"{out}: already exists; pass --overwrite to replace it")
+        from gemnav_data.plots import manifest_figure  # matplotlib only when plotting
+
+        df, _ = read_manifest(args.manifest)
+        fig = manifest_figure(df, frames=args.frames, n_cards=args.cards, seed=args.seed,
+                              title=Path(args.manifest).name)
+        tmp = out.with_name(f".tmp-{out.name}.{os.getpid()}.png")
+        try:
+            fig.savefig(tmp, dpi=110)
+            os.replace(tmp, out)
+        finally:
+            tmp.unlink(missing_ok=True)
+        if not args.json:
+            print(f"\nwrote {out}")
+    return 0
