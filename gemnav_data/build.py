@@ -214,6 +214,13 @@ def sample_rows(poses: sampling.Poses, cfg: BuildConfig) -> tuple[Rows, dict[str
     return rows, counts
 
 
+def _interleave(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a[0], b[0], a[1], b[1], ... along the first axis."""
+    out = np.empty((2 * len(a), *a.shape[1:]), dtype=a.dtype)
+    out[0::2], out[1::2] = a, b
+    return out
+
+
 def augment_rows(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildConfig,
                  counts: dict[str, Any]) -> dict[str, np.ndarray]:
     """Splits, modalities, negatives, flip twins, eval subset; rows sorted and numbered."""
@@ -231,14 +238,17 @@ def augment_rows(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildC
     counts["negatives_impossible"] = neg.impossible
     counts["_negatives_impossible_splits"] = [splits.SPLITS[s] for s in neg.impossible_splits]
     rows["flip"] = np.zeros(n, dtype=bool)
+    # Rows sorted by (traj_id, t), each flip twin right after its original. (traj, t) is unique
+    # before flipping, so sorting the originals and interleaving the twins gives that order
+    # without sorting and gathering twice as many rows.
+    order = np.lexsort((rows["t"], rows["traj"]))
+    if not np.array_equal(order, np.arange(n)):
+        rows = {k: v[order] for k, v in rows.items()}
     if cfg.flip:
-        # The twin shares every column but the mirrored ones: concatenate, never copy twice.
         mirrored = dict(zip(("wp", "xy", "dyaw"),
                             augment.mirror(rows["wp"], rows["xy"], rows["dyaw"]), strict=True))
         mirrored["flip"] = np.ones(n, dtype=bool)
-        rows = {k: np.concatenate([v, mirrored.get(k, v)]) for k, v in rows.items()}
-    order = np.lexsort((rows["flip"], rows["t"], rows["traj"]))
-    rows = {k: v[order] for k, v in rows.items()}
+        rows = {k: _interleave(v, mirrored.get(k, v)) for k, v in rows.items()}
     rows["split"] = traj_split[rows["traj"]]
     rows["eval"] = splits.eval_subset(rows["modality"], rows["target"],
                                       rows["split"] == splits.VAL, cfg.eval_size,

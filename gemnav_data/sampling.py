@@ -166,9 +166,13 @@ def waypoints_body(poses: Poses, traj: I64, t: I64, sigma: int) -> F64:
     base = poses.starts[traj] + t
     k = np.arange(1, N_WAYPOINTS + 1, dtype=np.int64) * sigma
     idx = np.minimum(base[:, None] + k, poses.last[traj][:, None])
-    pts = np.stack([poses.x_m[idx], poses.y_m[idx]], axis=-1)
-    origin = np.stack([poses.x_m[base], poses.y_m[base]], axis=-1)[:, None, :]
-    wp = to_body_frame(pts, origin, poses.yaw_rad[base][:, None]).reshape(len(t), 2 * N_WAYPOINTS)
+    # to_body_frame written out on the two axes: the hot path of a build, so no (n, 8, 2) stacks.
+    dx = poses.x_m[idx] - poses.x_m[base][:, None]
+    dy = poses.y_m[idx] - poses.y_m[base][:, None]
+    c, s = np.cos(poses.yaw_rad[base])[:, None], np.sin(poses.yaw_rad[base])[:, None]
+    wp = np.empty((len(t), 2 * N_WAYPOINTS), dtype=np.float64)
+    wp[:, 0::2] = c * dx + s * dy
+    wp[:, 1::2] = c * dy - s * dx
     wp[~has_waypoints(poses, traj, t, sigma)] = np.nan
     return wp
 
