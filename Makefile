@@ -84,7 +84,7 @@ lint: | $(STAMP)
 	$(BIN)/ruff check .
 typecheck: | $(STAMP)
 	$(BIN)/mypy
-test: lint | $(STAMP)
+test: lint typecheck | $(STAMP)
 	$(BIN)/pytest -q
 
 # --- training chain on the embedded default (tiny model, synthetic corpus) -------------------
