@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-import tomllib
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -37,6 +36,7 @@ from gemnav_data.manifest import (
     write_manifest,
 )
 from gemnav_data.profiles import load_profile
+from gemnav_data.recipes import read_toml
 
 SAMPLERS = ("distance", "frame")
 # The rows of a manifest in the making: one array per field, aligned.
@@ -119,14 +119,7 @@ def config_from_dict(raw: dict[str, Any], source: str) -> dict[str, Any]:
 
 
 def load_recipe(path: str | Path) -> dict[str, Any]:
-    path = Path(path)
-    if not path.is_file():
-        raise GemNavDataError(f"{path}: recipe not found (recipes live in recipes/manifests/)")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise GemNavDataError(f"{path}: not valid TOML: {exc}") from exc
-    return config_from_dict(raw, str(path))
+    return config_from_dict(read_toml(path, "manifest recipe"), str(path))
 
 
 def resolve_config(cfg: BuildConfig, store: FrameStore) -> BuildConfig:

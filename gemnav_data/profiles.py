@@ -6,14 +6,13 @@ writes a profile, or passes ``--image-topic`` / ``--pose-topic`` to ``extract``.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 from gemnav_data.errors import GemNavDataError
+from gemnav_data.recipes import RECIPES_DIR, read_toml
 
-RECIPES_DIR = Path(__file__).resolve().parent.parent / "recipes"
 CORPORA_DIR = RECIPES_DIR / "corpora"
 
 
@@ -86,11 +85,7 @@ def load_profile(name_or_path: str | Path) -> CorpusProfile:
             f"corpus profile {name_or_path!r} not found (looked for {path}); "
             f"shipped profiles: {', '.join(available_profiles())}, or pass a path to a .toml file"
         )
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise GemNavDataError(f"{path}: not valid TOML: {exc}") from exc
-    return profile_from_dict(raw, source=str(path))
+    return profile_from_dict(read_toml(path, "corpus profile"), source=str(path))
 
 
 def profile_from_dict(raw: dict[str, Any], source: str = "<dict>") -> CorpusProfile:

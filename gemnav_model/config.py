@@ -10,11 +10,11 @@ phase recipe serves the h = 0, 2 and 4 chains.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
+from gemnav_data.recipes import read_toml
 from gemnav_model.errors import GemNavModelError
 from gemnav_model.images import CROP_MODES
 from gemnav_model.loading import SOFT_TOKEN_BUDGETS
@@ -102,14 +102,7 @@ def _coerce(key: str, value: Any, problems: list[str], where: str) -> Any:
 
 
 def read_recipe(path: str | Path) -> dict[str, Any]:
-    path = Path(path)
-    if not path.is_file():
-        raise GemNavModelError(f"{path}: recipe not found")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise GemNavModelError(f"{path}: not valid TOML ({exc})") from exc
-    return data
+    return read_toml(path, "training recipe")
 
 
 def resolve(
