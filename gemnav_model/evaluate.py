@@ -1,0 +1,418 @@
+"""``gemnav-eval``: offline validation of an adapter (or the untrained base) on manifest rows.
+
+    gemnav-eval --adapter RUN --manifest M --frames F --out DIR [--model DIR] [--split val]
+                [--limit N] [--history H] [--decode continuous|snapped|both] [--plot]
+                [--manifest-ood M2 --frames-ood F2]
+
+Rows: the manifest's ``eval_subset`` (the fixed modality-balanced subset of its val split), or
+with ``--split S`` every row of split S; ``--limit N`` keeps the first N. Each row is one greedy
+generation through ``Policy.predict`` (the robot's code path, views loaded as in training by
+``ManifestDataset``), read back in both decode modes at once. ``--history H`` evaluates with
+an H-frame window whatever the adapter was trained with (the unmatched-window runs): history
+indices become ``t - k*delta`` (k = H..1, clamped at 0, delta the manifest's history stride).
+With ``--model`` and no ``--adapter`` the untrained base model is evaluated (its decode rate
+is expected near zero; it is reported like any other).
+
+Writes into ``--out`` (refusing existing results without ``--overwrite``): ``metrics.json``
+(per set, decode mode and group: see ``metrics.py``), ``metrics.md`` (the paper's Table 1
+layout), ``predictions.parquet`` (one row per evaluated manifest row and decode mode) and with
+``--plot`` ``predictions_<set>.png`` (sample cards: view, true and predicted waypoints).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+
+from gemnav_data.errors import GemNavDataError
+from gemnav_data.manifest import MODALITY_NAMES, N_WAYPOINTS
+from gemnav_data.sampling import history_indices
+from gemnav_model.dataset import ManifestDataset
+from gemnav_model.errors import GemNavModelError
+from gemnav_model.generation import DECODE_MODES, Prediction
+from gemnav_model.loading import model_fingerprint
+from gemnav_model.metrics import evaluate_predictions, markdown_table
+from gemnav_model.policy import Policy
+
+SET_ID, SET_OOD = "in_distribution", "ood"
+SET_TITLES = {SET_ID: "In-distribution", SET_OOD: "Out-of-distribution"}
+METRICS_JSON, METRICS_MD, PREDICTIONS = "metrics.json", "metrics.md", "predictions.parquet"
+N_PLOT_CARDS = 12
+
+PREDICTION_SCHEMA = pa.schema(
+    [
+        ("set", pa.string()),
+        ("sample_id", pa.int64()),
+        ("modality", pa.int8()),
+        ("target", pa.string()),
+        ("decode", pa.string()),
+        ("pred_target", pa.string()),
+        ("pred_waypoints", pa.list_(pa.float32(), 2 * N_WAYPOINTS)),
+        ("raw_tokens", pa.list_(pa.int64())),
+        ("raw_text", pa.string()),
+    ]
+)
+
+
+@dataclass(frozen=True)
+class EvalSet:
+    name: str
+    manifest: Path
+    frames: Path
+
+
+@dataclass
+class SetResult:
+    name: str
+    dataset: ManifestDataset
+    rows: np.ndarray  # dataset indices evaluated, in order
+    predictions: list[Prediction]
+    selection: str
+
+
+def select_rows(
+    df_split: np.ndarray,
+    eval_subset: np.ndarray,
+    split: str | None,
+    limit: int | None,
+    source: Path,
+) -> tuple[np.ndarray, str]:
+    """Dataset indices to evaluate: the eval subset (default) or a whole split; first ``limit``."""
+    if split is None:
+        rows, what = np.flatnonzero(eval_subset), "eval_subset"
+    else:
+        rows, what = np.flatnonzero(df_split == split), f"split={split}"
+    if rows.size == 0:
+        hint = "pass --split val for the whole val split" if split is None else "check --split"
+        raise GemNavModelError(f"{source}: no rows in {what}; {hint}")
+    if limit is not None:
+        rows = rows[:limit]
+        what += f", first {rows.size}"
+    return rows, what
+
+
+def override_history(ds: ManifestDataset, h: int) -> None:
+    """Re-derive every row's history for an ``h``-frame window (``t - k*delta``, clamped at 0)."""
+    stride = int(ds.meta.get("config", {}).get("history_stride", 1) or 1)
+    hist = history_indices(ds.t.astype(np.int64), h, stride)
+    # ManifestDataset keeps the rows' history as a list of index arrays; this replaces it.
+    ds.hist = [np.asarray(r, np.int64) for r in hist]
+    ds.history = h
+
+
+def run_set(
+    policy: Policy,
+    es: EvalSet,
+    split: str | None,
+    limit: int | None,
+    history: int,
+    progress: bool = True,
+) -> SetResult:
+    ds = ManifestDataset(
+        es.manifest,
+        es.frames,
+        policy.processor,
+        policy.token_map,
+        crop=policy.crop,
+        image_size=policy.image_size,
+        split=None,
+        history=None,
+    )
+    df = pd.read_parquet(es.manifest, columns=["split", "eval_subset"])
+    rows, what = select_rows(
+        df["split"].to_numpy(object), df["eval_subset"].to_numpy(bool), split, limit, es.manifest
+    )
+    if ds.history != history:
+        if progress:
+            print(
+                f"gemnav-eval: {es.manifest.name} has h={ds.history}; evaluating with an "
+                f"h={history} window "
+                "(history indices recomputed)",
+                file=sys.stderr,
+            )
+        override_history(ds, history)
+    from tqdm import tqdm
+
+    preds = [
+        policy.predict(ds.prompt_inputs(int(i)))
+        for i in tqdm(rows, desc=f"gemnav-eval {es.name}", disable=not progress, file=sys.stderr)
+    ]
+    return SetResult(es.name, ds, rows, preds, what)
+
+
+def set_metrics(res: SetResult, modes: Sequence[str]) -> dict[str, dict[str, Any]]:
+    ds, rows = res.dataset, res.rows
+    true = np.where(ds.has_wp[rows, None], ds.waypoints[rows], np.nan)
+    kinds = np.array([p.kind for p in res.predictions], dtype=object)
+    out = {}
+    for mode in modes:
+        pred = np.stack(
+            [
+                np.full(2 * N_WAYPOINTS, np.nan) if (w := p.waypoints(mode)) is None else w
+                for p in res.predictions
+            ]
+        )
+        out[mode] = evaluate_predictions(ds.modality[rows], ds.target[rows], true, kinds, pred)
+    return out
+
+
+def prediction_table(
+    results: Sequence[SetResult], modes: Sequence[str], policy: Policy
+) -> pa.Table:
+    cols: dict[str, list[Any]] = {name: [] for name in PREDICTION_SCHEMA.names}
+    for res in results:
+        ds = res.dataset
+        for i, p in zip(res.rows, res.predictions, strict=True):
+            text = policy.token_text(p.tokens)
+            for mode in modes:
+                w = p.waypoints(mode)
+                for k, v in (
+                    ("set", res.name),
+                    ("sample_id", int(ds.sample_id[i])),
+                    ("modality", int(ds.modality[i])),
+                    ("target", str(ds.target[i])),
+                    ("decode", mode),
+                    ("pred_target", p.kind),
+                    ("pred_waypoints", None if w is None else [float(x) for x in w]),
+                    ("raw_tokens", list(p.tokens)),
+                    ("raw_text", text),
+                ):
+                    cols[k].append(v)
+    return pa.Table.from_pydict(cols, schema=PREDICTION_SCHEMA)
+
+
+def plot_cards(res: SetResult, path: Path, decode: str) -> None:
+    """Sample cards: the current view as the model saw it, and the body-frame waypoints from
+    above (x forward up, y left to the left): truth, continuous and snapped predictions, goal."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ds = res.dataset
+    n = min(N_PLOT_CARDS, res.rows.size)
+    cols = 3
+    nrows = -(-n // cols)
+    fig, axes = plt.subplots(
+        nrows,
+        2 * cols,
+        figsize=(4.2 * cols, 2.4 * nrows),
+        squeeze=False,
+        gridspec_kw={"width_ratios": [1, 1.1] * cols},
+    )
+    for ax in axes.ravel():
+        ax.set_axis_off()
+    for k in range(n):
+        i, p = int(res.rows[k]), res.predictions[k]
+        ax_img, ax = axes[k // cols, 2 * (k % cols)], axes[k // cols, 2 * (k % cols) + 1]
+        inputs = ds.prompt_inputs(i)
+        ax_img.imshow(inputs.current_view)
+        mod = MODALITY_NAMES[int(ds.modality[i])]
+        ax_img.set_title(
+            f"#{int(ds.sample_id[i])} {mod}{' flip' if ds.flip[i] else ''}", fontsize=7
+        )
+        ax.set_axis_on()
+        ax.tick_params(labelsize=6)
+        if ds.has_wp[i]:
+            t = ds.waypoints[i].reshape(N_WAYPOINTS, 2)
+            ax.plot(-t[:, 1], t[:, 0], "o-", color="tab:green", ms=3, lw=1, label="true")
+        for w, style, label in (
+            (p.continuous_m, "s-", "continuous"),
+            (p.snapped_m, "x--", "snapped"),
+        ):
+            if w is not None:
+                q = w.reshape(N_WAYPOINTS, 2)
+                ax.plot(-q[:, 1], q[:, 0], style, ms=3, lw=1, label=label)
+        if int(ds.modality[i]) in (4, 5):
+            ax.plot(-ds.goal_xy[i, 1], ds.goal_xy[i, 0], "*", color="tab:red", ms=8, label="goal")
+        ax.plot(0, 0, "^", color="k", ms=5)
+        ax.set_title(f"{ds.target[i]} -> {p.kind}", fontsize=7)
+        ax.set_xlabel("-y (m, right)", fontsize=6)
+        ax.set_ylabel("x (m, forward)", fontsize=6)
+        ax.set_aspect("equal", adjustable="datalim")
+        if k == 0:
+            ax.legend(fontsize=5, loc="best")
+    fig.suptitle(
+        f"{SET_TITLES.get(res.name, res.name)}: {res.selection} (waypoints decode: {decode})",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    _atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+
+
+def _atomic(path: Path, write: Any) -> None:
+    tmp = path.with_name(f".tmp-{path.name}.{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+# --- command line ----------------------------------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--adapter", type=Path, help="RUN_DIR of gemnav-train (peft adapter + gemnav.json)"
+    )
+    p.add_argument(
+        "--model",
+        type=Path,
+        help="base checkpoint folder (default: the adapter's recorded one); "
+        "without --adapter the untrained base is evaluated",
+    )
+    p.add_argument(
+        "--manifest", type=Path, required=True, help="in-distribution manifest (e.g. SCAND)"
+    )
+    p.add_argument(
+        "--frames",
+        type=Path,
+        required=True,
+        help="its frame store (corpus folder or the one above)",
+    )
+    p.add_argument(
+        "--manifest-ood", type=Path, help="out-of-distribution manifest (e.g. TokenWalker)"
+    )
+    p.add_argument("--frames-ood", type=Path, help="its frame store")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--split", help="evaluate every row of this split instead of the eval_subset")
+    p.add_argument("--limit", type=int, help="evaluate only the first N selected rows")
+    p.add_argument("--history", type=int, help="history window override (default: the adapter's h)")
+    p.add_argument("--decode", choices=(*DECODE_MODES, "both"), default="both")
+    p.add_argument("--plot", action="store_true", help="write predictions_<set>.png sample cards")
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--dtype", default="auto", help="auto (bf16 on GPU, fp32 on CPU) | bf16 | fp32")
+    p.add_argument(
+        "--baseline", action="store_true", help="no static cache / feature reuse (same tokens)"
+    )
+    p.add_argument(
+        "--compile",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="compile the decode step (auto: on CUDA only)",
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace results already in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _validate(args: argparse.Namespace) -> list[str]:
+    problems = []
+    if args.adapter is None and args.model is None:
+        problems.append(
+            "give --adapter RUN (and optionally --model DIR), "
+            "or --model DIR alone for the untrained base"
+        )
+    if (args.manifest_ood is None) != (args.frames_ood is None):
+        problems.append("--manifest-ood and --frames-ood go together")
+    if args.limit is not None and args.limit < 1:
+        problems.append(f"--limit must be >= 1, got {args.limit}")
+    if args.history is not None and args.history < 0:
+        problems.append(f"--history must be >= 0, got {args.history}")
+    out = args.out
+    if out.exists() and not out.is_dir():
+        problems.append(f"--out {out} exists and is not a folder")
+    elif (out / METRICS_JSON).exists() and not args.overwrite:
+        problems.append(f"--out {out} already holds {METRICS_JSON}; pass --overwrite to replace it")
+    return problems
+
+
+def run(args: argparse.Namespace) -> int:
+    problems = _validate(args)
+    if problems:
+        raise GemNavModelError("; ".join(problems))
+    compile_flag = {"auto": None, "on": True, "off": False}[args.compile]
+    policy = Policy.load(
+        args.model,
+        args.adapter,
+        device=args.device,
+        dtype=args.dtype,
+        optimized=not args.baseline,
+        compile=compile_flag,
+        history=args.history,
+    )
+    sets = [EvalSet(SET_ID, args.manifest, args.frames)]
+    if args.manifest_ood is not None:
+        sets.append(EvalSet(SET_OOD, args.manifest_ood, args.frames_ood))
+    modes = list(DECODE_MODES) if args.decode == "both" else [args.decode]
+    results = [
+        run_set(policy, es, args.split, args.limit, policy.history, progress=not args.quiet)
+        for es in sets
+    ]
+    args.out.mkdir(parents=True, exist_ok=True)
+    model_dir = Path(args.model) if args.model else Path(policy.run_info["base_model"]["path"])  # type: ignore[index]
+    metrics: dict[str, Any] = {
+        "adapter": None if args.adapter is None else str(args.adapter),
+        "model": str(model_dir),
+        "model_fingerprint": model_fingerprint(model_dir),
+        "untrained_baseline": args.adapter is None,
+        "history": policy.history,
+        "trained_history": policy.trained_history,
+        "crop": policy.crop,
+        "image_size": policy.image_size,
+        "decode_modes": modes,
+        "device": str(policy.model.device),
+        "optimized": policy.optimized,
+        "sets": {},
+    }
+    table_in: dict[str, dict[str, dict[str, dict[str, Any]]]] = {}
+    for res in results:
+        per_mode = set_metrics(res, modes)
+        corpora = sorted({str(c) for c in res.dataset.corpus[res.rows]})
+        metrics["sets"][res.name] = {
+            "manifest": str(sets[results.index(res)].manifest),
+            "corpus": corpora,
+            "selection": res.selection,
+            "n_rows": int(res.rows.size),
+            "decode": per_mode,
+        }
+        table_in[f"{SET_TITLES[res.name]} ({', '.join(corpora)})"] = per_mode
+    what = f"untrained base {model_dir}" if args.adapter is None else str(args.adapter)
+    title = (
+        f"# gemnav-eval: {what}\n\n"
+        f"history window h={policy.history} (trained h={policy.trained_history}), "
+        f"crop {policy.crop}\n\n"
+    )
+    _atomic(
+        args.out / METRICS_JSON, lambda tmp: tmp.write_text(json.dumps(metrics, indent=1) + "\n")
+    )
+    _atomic(args.out / METRICS_MD, lambda tmp: tmp.write_text(title + markdown_table(table_in)))
+    table = prediction_table(results, modes, policy)
+    _atomic(args.out / PREDICTIONS, lambda tmp: pq.write_table(table, tmp))
+    if args.plot:
+        for res in results:
+            plot_cards(res, args.out / f"predictions_{res.name}.png", modes[0])
+    print(title + markdown_table(table_in), end="")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="gemnav-eval",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except GemNavDataError as exc:  # GemNavModelError included
+        print(f"gemnav-eval: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,262 @@
+"""gemnav-eval end to end on the tiny manifests, frame store, checkpoint and trained adapters."""
+
+# Fixtures imported from a shared module are redefined as test arguments by design.
+# ruff: noqa: F811
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+from eval_fixtures import run_h0, run_h2  # noqa: F401
+from model_fixtures import data_dir, tiny_dir  # noqa: F401
+
+from gemnav_data.manifest import read_manifest
+from gemnav_model.dataset import ManifestDataset
+from gemnav_model.evaluate import SetResult, main, override_history, set_metrics
+from gemnav_model.generation import Prediction
+from gemnav_model.policy import Policy
+from gemnav_model.tokens import HALF_BIN_M, snap
+
+GROUPS = ("pose", "ego+pose", "ego", "combined")
+_OUT: dict[str, Path] = {}
+
+
+def _args(data: Path, out: Path, *extra: str, manifest: str = "m_h0") -> list[str]:
+    return [
+        "--manifest",
+        str(data / "manifests" / f"{manifest}.parquet"),
+        "--frames",
+        str(data / "frames"),
+        "--out",
+        str(out),
+        "--quiet",
+        *extra,
+    ]
+
+
+@pytest.fixture(scope="module")
+def eval_out(run_h0: Path, data_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One call: the adapter on the h=0 manifest (in-distribution), the h=2 one as OOD set."""
+    out = tmp_path_factory.mktemp("eval") / "out"
+    argv = _args(
+        data_dir,
+        out,
+        "--adapter",
+        str(run_h0),
+        "--plot",
+        "--manifest-ood",
+        str(data_dir / "manifests" / "m_h2.parquet"),
+        "--frames-ood",
+        str(data_dir / "frames" / "synth"),
+    )
+    assert main(argv) == 0
+    return out
+
+
+def test_cli_writes_metrics_table_predictions_and_plot(eval_out: Path, data_dir: Path) -> None:
+    m = json.loads((eval_out / "metrics.json").read_text())
+    assert set(m["sets"]) == {"in_distribution", "ood"}
+    assert m["decode_modes"] == ["continuous", "snapped"] and m["history"] == 0
+    df, _ = read_manifest(data_dir / "manifests" / "m_h0.parquet")
+    n_eval = int(df["eval_subset"].sum())
+    preds = pd.read_parquet(eval_out / "predictions.parquet")
+    assert len(preds) == 2 * 2 * n_eval  # two sets, two decode modes
+    for name, s in m["sets"].items():
+        assert s["n_rows"] == n_eval and s["selection"] == "eval_subset"
+        for mode in ("continuous", "snapped"):
+            groups = s["decode"][mode]
+            assert set(groups) == set(GROUPS)
+            for g in groups.values():
+                for key in (
+                    "ade_m",
+                    "fde_m",
+                    "decode_rate",
+                    "n",
+                    "stop_accuracy",
+                    "unreachable_accuracy",
+                    "spurious_stop_rate",
+                    "missed_stop_rate",
+                ):
+                    assert key in g
+            assert groups["combined"]["n"] == sum(groups[k]["n"] for k in GROUPS[:3]) == n_eval
+            rows = preds[(preds["set"] == name) & (preds["decode"] == mode)]
+            # Parse failures are counted in the decode rate, not raised.
+            valid = (rows["pred_target"] != "invalid").mean()
+            assert groups["combined"]["decode_rate"] == pytest.approx(valid)
+    assert set(preds["sample_id"]) == set(df.loc[df["eval_subset"], "sample_id"])
+    for _, r in preds.iterrows():
+        assert (r["pred_waypoints"] is None) == (r["pred_target"] != "trajectory")
+        assert 1 <= len(r["raw_tokens"]) <= 18
+    md = (eval_out / "metrics.md").read_text()
+    assert "| Split | Decode | Pose | Ego+Pose | Ego | Combined | Stop Accuracy |" in md
+    assert "Out-of-distribution (synth)" in md
+    for name in ("in_distribution", "ood"):
+        png = (eval_out / f"predictions_{name}.png").read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_policy_step_equals_evaluator_row(eval_out: Path, run_h0: Path, data_dir: Path) -> None:
+    """A robot feeding the same camera frames gets what the evaluator recorded for the row."""
+    df, _ = read_manifest(data_dir / "manifests" / "m_h0.parquet")
+    preds = pd.read_parquet(eval_out / "predictions.parquet")
+    preds = preds[
+        (preds["set"] == "in_distribution") & (preds["decode"] == "continuous")
+    ].set_index("sample_id")
+    policy = Policy.load(adapter_dir=run_h0, compile=False)
+    frames = data_dir / "frames" / "synth"
+    rows = df[
+        df["eval_subset"] & ~df["flip"]
+    ]  # the evaluator mirrors flip rows; a robot never does
+    assert len(rows) >= 2
+    for _, r in rows.iterrows():
+
+        def frame(traj: str, t: int) -> Any:
+            return cv2.imread(str(frames / traj / "frames" / f"{t:06d}.jpg"))
+
+        out = policy.step(
+            frame(r["traj_id"], r["t"]),
+            goal_image=frame(r["goal_traj_id"], r["goal_t"]) if r["modality"] in (5, 6) else None,
+            goal_xy=r["goal_xy"] if r["modality"] in (4, 5) else None,
+        )
+        want = preds.loc[r["sample_id"]]
+        assert out.raw_tokens == tuple(want["raw_tokens"])
+        assert out.kind == want["pred_target"] and out.modality == r["modality"]
+        if want["pred_waypoints"] is None:
+            assert out.waypoints_m is None
+        else:
+            np.testing.assert_allclose(
+                out.waypoints_m.reshape(-1), want["pred_waypoints"], atol=1e-5
+            )
+
+
+def test_untrained_baseline_is_reported(tiny_dir: Path, data_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "base"
+    assert (
+        main(_args(data_dir, out, "--model", str(tiny_dir), "--decode", "snapped", "--limit", "3"))
+        == 0
+    )
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["untrained_baseline"] and m["adapter"] is None and m["decode_modes"] == ["snapped"]
+    comb = m["sets"]["in_distribution"]["decode"]["snapped"]["combined"]
+    assert comb["n"] == 3 and 0.0 <= comb["decode_rate"] <= 1.0
+    assert len(pd.read_parquet(out / "predictions.parquet")) == 3
+
+
+def test_unmatched_history_window(
+    run_h2: Path,
+    data_dir: Path,
+    tmp_path: Path,
+    tiny_dir: Path,
+) -> None:
+    """An h = 2 adapter evaluated with single-frame input, and the history indices recomputed."""
+    out = tmp_path / "h2_as_h0"
+    assert (
+        main(
+            _args(
+                data_dir,
+                out,
+                "--adapter",
+                str(run_h2),
+                "--history",
+                "0",
+                "--limit",
+                "2",
+                manifest="m_h2",
+            )
+        )
+        == 0
+    )
+    m = json.loads((out / "metrics.json").read_text())
+    assert (m["history"], m["trained_history"]) == (0, 2)
+
+    from gemnav_model.loading import load_processor
+    from gemnav_model.tokens import TokenMap
+
+    proc = load_processor(tiny_dir)
+    ds = ManifestDataset(
+        data_dir / "manifests" / "m_h0.parquet",
+        data_dir / "frames",
+        proc,
+        TokenMap.from_tokenizer(proc.tokenizer),
+        split=None,
+    )
+    override_history(ds, 2)
+    for t, hist in zip(ds.t, ds.hist, strict=True):
+        assert hist.tolist() == [max(int(t) - 2, 0), max(int(t) - 1, 0)]
+    assert len(ds.prompt_inputs(0).history_views) == 2
+
+
+def test_set_metrics_joins_rows_and_truth(tiny_dir: Path, data_dir: Path) -> None:
+    """Predictions equal to the snapped truth give ADE within the bin error, in row order."""
+    from gemnav_model.loading import load_processor
+    from gemnav_model.tokens import TokenMap
+
+    proc = load_processor(tiny_dir)
+    ds = ManifestDataset(
+        data_dir / "manifests" / "m_h0.parquet",
+        data_dir / "frames",
+        proc,
+        TokenMap.from_tokenizer(proc.tokenizer),
+        split=None,
+    )
+    rows = np.arange(len(ds.t))
+    preds = [
+        Prediction(str(ds.target[i]), (1,), snap(ds.waypoints[i]), ds.waypoints[i].copy())
+        if ds.target[i] == "trajectory"
+        else Prediction(str(ds.target[i]), (1,), None, None)
+        for i in rows
+    ]
+    res = SetResult("in_distribution", ds, rows, preds, "all")
+    m = set_metrics(res, ["continuous", "snapped"])
+    assert m["continuous"]["combined"]["ade_m"] == pytest.approx(0.0, abs=1e-9)
+    assert 0 < m["snapped"]["combined"]["ade_m"] <= HALF_BIN_M * np.sqrt(2)
+    assert m["snapped"]["combined"]["decode_rate"] == 1.0
+    assert m["snapped"]["combined"]["stop_accuracy"] == 1.0
+    assert m["snapped"]["combined"]["unreachable_accuracy"] == 1.0
+
+
+def test_selection_and_usage_errors(
+    run_h0: Path,
+    data_dir: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    out = tmp_path / "sel"
+    assert (
+        main(
+            _args(
+                data_dir,
+                out,
+                "--adapter",
+                str(run_h0),
+                "--split",
+                "train",
+                "--limit",
+                "3",
+                "--decode",
+                "continuous",
+            )
+        )
+        == 0
+    )
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["sets"]["in_distribution"]["selection"] == "split=train, first 3"
+    assert main(_args(data_dir, out, "--adapter", str(run_h0))) == 2
+    assert "already holds metrics.json" in capsys.readouterr().err
+    assert main(_args(data_dir, tmp_path / "v", "--adapter", str(run_h0), "--split", "val")) == 2
+    assert "no rows in split=val" in capsys.readouterr().err
+    assert main(_args(data_dir, tmp_path / "n")) == 2
+    assert "give --adapter" in capsys.readouterr().err
+    assert (
+        main(
+            _args(data_dir, tmp_path / "o", "--adapter", str(run_h0), "--manifest-ood", "x.parquet")
+        )
+        == 2
+    )
+    assert "go together" in capsys.readouterr().err
