@@ -61,6 +61,10 @@ CHAT_TEMPLATE = (
 )
 
 
+# Standard deviation of the tiny model's (tied) token embeddings; see make_tiny.
+TINY_EMBED_STD = 0.3
+
+
 def tiny_tokenizer(n_unused: int = N_UNUSED) -> Any:
     """The small local tokenizer: Gemma 4 specials, ``<unused0..n-1>``, bytes and characters."""
     specials = [*BASE_SPECIALS, *NAMED_SPECIALS.values(), *TURN_SPECIALS]
@@ -162,6 +166,12 @@ def make_tiny(
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             model = Gemma4ForConditionalGeneration(tiny_config(tokenizer)).eval()
+            # The class initialiser (std 0.02) leaves a 64-wide tied head rows of norm ~0.16:
+            # the logits then span about +-1.3 whatever the hidden state, so no training can
+            # make one token likely and the tiny model never learns to emit a trajectory.
+            # A trained head has well-separated rows; std 0.3 gives logits of +-20.
+            with torch.no_grad():
+                model.get_input_embeddings().weight.normal_(0.0, TINY_EMBED_STD)
         model.save_pretrained(str(tmp))
         tokenizer.save_pretrained(str(tmp))
         Gemma4ImageProcessorPil(max_soft_tokens=max_soft_tokens).save_pretrained(str(tmp))
