@@ -64,7 +64,7 @@ def make_store(root: Path, n_traj: int, n_frames: int, seed: int = 0) -> Path:
     for i, n in enumerate(lengths):
         x, y, yaw = walk(rng, int(n))
         trajs.append((f"bag{group[i]:03d}_seg{i:03d}", f"bag{group[i]:03d}", x, y, yaw))
-    return write_store(root, trajs)
+    return write_store(root, trajs, images=False)
 
 
 def child(cmd: list[str]) -> tuple[float, float, str]:
@@ -100,7 +100,8 @@ def main() -> None:
         cli = [sys.executable, "-m", "gemnav_data.cli"]
         build_wall, build_rss, build_out = child(
             [*cli, "build", "--frames", str(store), "--out", str(out), "--overwrite"])
-        val_wall, val_rss, _ = child([*cli, "validate", str(out), "--frames", str(store)])
+        val_wall, val_rss, _ = child([*cli, "validate", str(out), "--frames", str(store),
+                                         "--poses-only"])
         rows = int(build_out.split(": ")[1].split()[0])
         print(f"store: {args.trajectories} trajectories, {int(n_frames)} frames "
               f"(written in {made:.1f} s); manifest {rows} rows, "

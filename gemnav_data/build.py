@@ -44,7 +44,14 @@ Rows = dict[str, np.ndarray]
 T_TRAJ, T_REACHED, T_UNREACHABLE = (TARGETS.index(k) for k in
                                     (TARGET_TRAJECTORY, TARGET_REACHED, TARGET_UNREACHABLE))
 # Stage ids of the seeded generators (never renumber: it would change every manifest).
-_RNG_KIND, _RNG_GOAL, _RNG_STOP, _RNG_MODALITY, _RNG_NEG, _RNG_EVAL = range(6)
+# Each stage draws from its own generator, seeded by (seed, stage): validate recomputes the
+# modality draw from these, and a change to one stage never moves another's draws.
+RNG_KIND, RNG_GOAL, RNG_STOP, RNG_MODALITY, RNG_NEG, RNG_EVAL = range(6)
+
+
+# Goal coordinates are tokenized in value bins on [-15, 15] m (paper, Eq. 1): a goal further
+# away than this could not be expressed.
+GOAL_RANGE_M = 15.0
 
 
 @dataclass(frozen=True)
@@ -82,6 +89,9 @@ class BuildConfig:
             p.append(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
         if not 0 < self.d_min_m < self.d_max_m:
             p.append(f"need 0 < d_min_m < d_max_m, got {self.d_min_m!r}, {self.d_max_m!r}")
+        elif self.d_max_m > GOAL_RANGE_M:
+            p.append(f"d_max_m {self.d_max_m!r} exceeds {GOAL_RANGE_M} m, the value-bin range "
+                     "goal coordinates are tokenized in (they would be clamped); lower --d-max")
         for name in ("val_frac", "neg_frac", "stop_frac"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
@@ -159,8 +169,9 @@ def load_poses(store: FrameStore) -> sampling.Poses:
                                xs, ys, yaws)
 
 
-def _rng(cfg: BuildConfig, stage: int) -> np.random.Generator:
-    return np.random.default_rng([cfg.seed, stage])
+def stage_rng(seed: int, stage: int) -> np.random.Generator:
+    """The generator of one build stage (RNG_*)."""
+    return np.random.default_rng([seed, stage])
 
 
 def sample_rows(poses: sampling.Poses, cfg: BuildConfig) -> tuple[Rows, dict[str, Any]]:
@@ -169,7 +180,7 @@ def sample_rows(poses: sampling.Poses, cfg: BuildConfig) -> tuple[Rows, dict[str
     traj, t = sampling.candidate_frames(poses, cfg.stride)
     counts: dict[str, Any] = {"trajectories": len(poses.traj_ids), "frames": int(poses.x_m.size),
                               "candidates": int(t.size)}
-    is_stop = _rng(cfg, _RNG_KIND).random(t.size) < cfg.stop_frac
+    is_stop = stage_rng(cfg.seed, RNG_KIND).random(t.size) < cfg.stop_frac
     full = sampling.has_waypoints(poses, traj, t, sigma)
     counts["dropped_short_horizon"] = int((~is_stop & ~full).sum())
     keep = is_stop | full
@@ -177,7 +188,7 @@ def sample_rows(poses: sampling.Poses, cfg: BuildConfig) -> tuple[Rows, dict[str
 
     goal_t = np.empty(t.size, dtype=np.int64)
     run = np.flatnonzero(~is_stop)
-    goal_rng = _rng(cfg, _RNG_GOAL)
+    goal_rng = stage_rng(cfg.seed, RNG_GOAL)
     if cfg.sampler == "distance":
         g, redraws = sampling.distance_goals(poses, traj[run], t[run], cfg.d_min_m, cfg.d_max_m,
                                              cfg.max_redraws, goal_rng)
@@ -186,7 +197,7 @@ def sample_rows(poses: sampling.Poses, cfg: BuildConfig) -> tuple[Rows, dict[str
     goal_t[run] = g
     stops = np.flatnonzero(is_stop)
     goal_t[stops] = sampling.stop_goals(poses, traj[stops], t[stops], cfg.goal_radius_m,
-                                        _rng(cfg, _RNG_STOP))
+                                        stage_rng(cfg.seed, RNG_STOP))
     counts["redraws"] = redraws
     counts["dropped_redraw_exhausted"] = int((goal_t < 0).sum())
     ok = goal_t >= 0
@@ -221,11 +232,11 @@ def augment_rows(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildC
                                     bool(cfg.val_only))
     traj_split = np.array([split_of[g] for g in poses.groups], dtype=np.int8)
     n = rows["t"].size
-    rows["modality"] = augment.assign_modalities(n, cfg.mix, _rng(cfg, _RNG_MODALITY))
+    rows["modality"] = augment.assign_modalities(n, cfg.mix, stage_rng(cfg.seed, RNG_MODALITY))
     neg = augment.cross_trajectory_negatives(poses, rows["traj"], rows["goal_t"],
                                              rows["modality"], rows["target"] == T_TRAJ,
                                              traj_split, cfg.neg_frac,
-                                             _rng(cfg, _RNG_NEG))
+                                             stage_rng(cfg.seed, RNG_NEG))
     rows["goal_traj"], rows["goal_t"] = neg.goal_traj, neg.goal_t
     rows["target"] = np.where(neg.is_negative, T_UNREACHABLE, rows["target"]).astype(np.int8)
     counts["negatives_impossible"] = neg.impossible
@@ -245,7 +256,7 @@ def augment_rows(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildC
     rows["split"] = traj_split[rows["traj"]]
     rows["eval"] = splits.eval_subset(rows["modality"], rows["target"],
                                       rows["split"] == splits.VAL, cfg.eval_size,
-                                      _rng(cfg, _RNG_EVAL))
+                                      stage_rng(cfg.seed, RNG_EVAL))
     counts["flips"] = int(rows["flip"].sum())
     counts["rows"] = int(rows["t"].size)
     counts["stop_rows"] = int((rows["target"] == T_REACHED).sum())

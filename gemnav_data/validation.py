@@ -26,12 +26,16 @@ all rows. What is checked, exactly:
 - flip_twins: with flip on, each (traj_id, t) has one original and one mirrored twin equal in
   everything else; with flip off, no flip rows.
 - eval_subset: only val rows, with the (modality, target) counts of the rule in splits.py.
+- modality: the originals' modalities equal the build's seeded draw with the recorded mix
+  (recomputed from the seed: a hand-edited modality fails), so zero-weight modalities are absent.
+- frames_exist: every frame a row names (t, its history, its goal frame) has its image file.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -41,10 +45,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
-from gemnav_data import sampling, splits
-from gemnav_data.build import load_poses
+from gemnav_data import augment, sampling, splits
+from gemnav_data.build import RNG_MODALITY, load_poses, stage_rng
 from gemnav_data.errors import GemNavDataError
-from gemnav_data.framestore import open_store
+from gemnav_data.framestore import FRAMES_DIR, FrameStore, open_store
 from gemnav_data.geometry import wrap_angle
 from gemnav_data.manifest import (
     IMAGE_MODALITIES,
@@ -116,7 +120,8 @@ def _search_match(poses: sampling.Poses, base: NDArray[np.int64], last: NDArray[
     return found
 
 
-def run_checks(manifest: Path, frames: Path) -> list[Check]:
+def run_checks(manifest: Path, frames: Path, images: bool = True) -> list[Check]:
+    """Every check on ``manifest``; ``images=False`` skips frames_exist (a poses-only store)."""
     checks: list[Check] = []
     meta = read_meta(manifest)
     tab = pq.read_table(manifest)
@@ -258,6 +263,24 @@ def run_checks(manifest: Path, frames: Path) -> list[Check]:
     checks.append(_flip_check(bool(cfg["flip"]), traj, t, flip, gtraj, gt, modality, target,
                               split, wp, wp_valid, xy, dist, dyaw, h_bad))
 
+    orig = np.flatnonzero(~flip)
+    mix = tuple(float(w) for w in cfg["mix"])
+    drawn = augment.assign_modalities(orig.size, mix, stage_rng(int(cfg["seed"]), RNG_MODALITY))
+    mod_bad = np.zeros(n, dtype=bool)
+    mod_bad[orig] = modality[orig] != drawn
+    _check("modality", mod_bad, f"rows whose modality is not the seeded draw of mix {mix}",
+           checks)
+
+    present = _present_frames(store, poses) if images else np.ones(poses.x_m.size, dtype=bool)
+    hist_idx = np.repeat(np.flatnonzero(lens == h), h) if h and not h_bad.any() else None
+    missing = ok & (~present[base] | ~present[poses.starts[gtraj] + gt])
+    if hist_idx is not None:
+        hist_missing = ~present[poses.starts[traj[hist_idx]] + hv]
+        missing[hist_idx[hist_missing]] = True
+    if images:
+        _check("frames_exist", missing, "rows naming a frame whose image file is missing",
+               checks)
+
     ev = tab.column("eval_subset").to_numpy(zero_copy_only=False).astype(bool)
     val = split == splits.VAL
     quotas = splits.eval_cell_quotas(modality[val], target[val], int(cfg["eval_size"]))
@@ -266,6 +289,21 @@ def run_checks(manifest: Path, frames: Path) -> list[Check]:
     _check("eval_subset", int((ev & ~val).sum()) + cells_bad,
            "eval-subset rows outside val or off the balanced quota", checks)
     return checks
+
+
+def _present_frames(store: FrameStore, poses: sampling.Poses) -> Mask:
+    """Over the flat frame axis: whether its image file exists (one scandir per trajectory)."""
+    present = np.zeros(poses.x_m.size, dtype=bool)
+    for i, traj_id in enumerate(poses.traj_ids):
+        folder = store.root / traj_id / FRAMES_DIR
+        try:
+            names = [e.name for e in os.scandir(folder) if e.name.endswith(".jpg")]
+        except FileNotFoundError:
+            continue
+        frames = np.array([int(nm[:-4]) for nm in names if nm[:-4].isdigit()], dtype=np.int64)
+        frames = frames[frames < poses.n_frames[i]]
+        present[poses.starts[i] + frames] = True
+    return present
 
 
 def _flip_check(flip_on: bool, traj: NDArray[np.int64], t: NDArray[np.int64], flip: Mask,
@@ -299,12 +337,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("manifest", help="manifest .parquet to check")
     p.add_argument("--frames", required=True, help="the frame store it was built from")
     p.add_argument("--json", action="store_true", help="print the checks as JSON")
+    p.add_argument("--poses-only", action="store_true",
+                   help="the store has poses but no images (benchmarks): skip frames_exist")
 
 
 def run(args: argparse.Namespace) -> int:
     manifest = Path(args.manifest)
     try:
-        checks = run_checks(manifest, Path(args.frames))
+        checks = run_checks(manifest, Path(args.frames), images=not args.poses_only)
     except KeyError as exc:
         raise GemNavDataError(f"{manifest}: metadata lacks build setting {exc}; rebuild it") \
             from exc

@@ -4,11 +4,22 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pandas as pd
 
-from gemnav_data.framestore import INDEX_FILE, POSES_FILE, poses_table, write_table_atomic
+from gemnav_data.framestore import (
+    FRAMES_DIR,
+    INDEX_FILE,
+    POSES_FILE,
+    frame_name,
+    poses_table,
+    write_table_atomic,
+)
 from gemnav_data.geometry import rpy_to_quat
+
+# One 64x48 JPEG shared by every frame: validate checks that the files exist.
+TINY_JPEG = cv2.imencode(".jpg", np.full((48, 64, 3), 128, np.uint8))[1].tobytes()
 
 Traj = tuple[str, str, np.ndarray, np.ndarray, np.ndarray]  # traj_id, group, x, y, yaw
 
@@ -43,8 +54,12 @@ def walk(
     return x, y, yaw
 
 
-def write_store(root: Path, trajs: list[Traj], rate_hz: float = 20.0) -> Path:
-    """Write ``root`` (a corpus folder) with one poses table per trajectory and the index."""
+def write_store(root: Path, trajs: list[Traj], rate_hz: float = 20.0,
+                images: bool = True) -> Path:
+    """Write ``root`` (a corpus folder): poses table and tiny JPEGs per trajectory, the index.
+
+    ``images=False`` writes poses alone (benchmark scale; validate then needs --poses-only).
+    """
     root.mkdir(parents=True, exist_ok=True)
     rows = []
     for traj_id, group, x, y, yaw in trajs:
@@ -57,6 +72,10 @@ def write_store(root: Path, trajs: list[Traj], rate_hz: float = 20.0) -> Path:
         )
         (root / traj_id).mkdir(exist_ok=True)
         write_table_atomic(table, root / traj_id / POSES_FILE)
+        if images:
+            (root / traj_id / FRAMES_DIR).mkdir(exist_ok=True)
+            for frame in range(n):
+                (root / traj_id / frame_name(frame)).write_bytes(TINY_JPEG)
         rows.append(
             {
                 "traj_id": traj_id,

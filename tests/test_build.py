@@ -154,3 +154,12 @@ def test_short_trajectories_warned_and_no_samples_is_an_error(
     assert run_build(tiny, tmp_path / "t.parquet", "--stop-frac", "0") == 2
     assert "no samples" in capsys.readouterr().err
     assert not (tmp_path / "t.parquet").exists()
+
+
+def test_goal_range_beyond_the_value_bins_is_refused(
+    store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert run_build(store, tmp_path / "m.parquet", "--d-max", "20") == 2
+    err = capsys.readouterr().err
+    assert "d_max_m 20.0 exceeds 15.0 m" in err
+    assert not (tmp_path / "m.parquet").exists()

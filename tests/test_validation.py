@@ -200,3 +200,42 @@ def test_other_edits_fail_their_checks(manifest: Path, store: Path, tmp_path: Pa
         return pa.array(g, pa.string())
 
     assert "negatives" in failed(edit(manifest, tmp_path, "goal_traj_id", same_group_goal), store)
+
+
+def test_edited_modality_fails_modality(manifest: Path, store: Path, tmp_path: Path) -> None:
+    """A pose row and its flip twin relabelled ego: consistent with each other, not with the
+    build's seeded modality draw."""
+    row = int(np.flatnonzero(pq.read_table(manifest, columns=["modality", "flip"]).to_pandas()
+                             .eval("modality == 4 and not flip"))[2])
+
+    def change(col: pa.Array) -> pa.Array:
+        m = col.to_numpy(zero_copy_only=False).copy()
+        m[row] = m[row + 1] = 6
+        return pa.array(m, pa.int8())
+
+    assert "modality" in failed(edit(manifest, tmp_path, "modality", change), store)
+
+
+def test_missing_image_fails_frames_exist(manifest: Path, store: Path, tmp_path: Path) -> None:
+    import shutil
+
+    copy = tmp_path / "scand"
+    shutil.copytree(store, copy)
+    df = pq.read_table(manifest, columns=["traj_id", "t", "goal_t"]).to_pandas()
+    (copy / df.at[9, "traj_id"] / "frames" / f"{int(df.at[9, 't']):06d}.jpg").unlink()
+    assert "frames_exist" in failed(manifest, copy)
+    # a poses-only check (benchmarks) skips it and passes
+    assert main(["validate", str(manifest), "--frames", str(copy), "--poses-only"]) == 0
+
+
+def test_unknown_schema_version_is_refused(manifest: Path, store: Path, tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    tab = pq.read_table(manifest)
+    meta = json.loads(tab.schema.metadata[META_KEY])
+    meta["schema_version"] = 99
+    out = tmp_path / "future.parquet"
+    pq.write_table(tab.replace_schema_metadata({META_KEY: json.dumps(meta)}), out)
+    for argv in (["validate", str(out), "--frames", str(store)], ["inspect", str(out)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "schema_version 99" in err and "version 1" in err and str(out) in err
