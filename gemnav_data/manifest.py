@@ -77,7 +77,11 @@ def write_manifest(table: pa.Table, meta: dict[str, Any], path: str | Path,
     table = table.replace_schema_metadata({META_KEY: blob})
     tmp = path.with_name(f".tmp-{path.name}.{os.getpid()}")
     try:
-        pq.write_table(table, tmp, compression="zstd", write_statistics=True)
+        # Dictionary-encode the string columns only: float columns (waypoints) gain nothing
+        # from a dictionary and it costs a third of the write time.
+        strings = [f.name for f in MANIFEST_SCHEMA if f.type == pa.string()]
+        pq.write_table(table, tmp, compression="zstd", write_statistics=True,
+                       use_dictionary=strings)
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
