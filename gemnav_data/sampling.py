@@ -44,6 +44,8 @@ _ARCLEN_SLACK_M = 1e-6
 # Frames tested per row and step; after each window the arc-length bound jumps ahead, so
 # short windows waste least (bench: 4 frames beat 2, 8 and 16).
 _WINDOW = 4
+# ... up to this many for rows still open after many rounds (see first_exceeding).
+_MAX_WINDOW = 256
 
 
 @dataclass(frozen=True)
@@ -124,8 +126,12 @@ def first_exceeding(poses: Poses, base: I64, first: I64, last: I64, threshold_sq
     lo = np.maximum(np.asarray(first, np.int64), lo)
     out = np.full(base.shape, -1, dtype=np.int64)
     active = np.flatnonzero(lo <= last)
-    offs = np.arange(_WINDOW, dtype=np.int64)
+    rounds = 0
     while active.size:
+        # Rows still open after many rounds stand still or creep (a stop, a slow turn): widen
+        # their window geometrically so the tail costs a few rounds, not hundreds.
+        offs = np.arange(min(_WINDOW << (rounds // 4), _MAX_WINDOW), dtype=np.int64)
+        rounds += 1
         active = active[reach_bound_m(poses, base[active], lo[active]) + _ARCLEN_SLACK_M
                         >= thr[active]]
         idx = lo[active, None] + offs
