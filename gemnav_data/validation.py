@@ -264,7 +264,8 @@ def run_checks(manifest: Path, frames: Path, images: bool = True) -> list[Check]
                               split, wp, wp_valid, xy, dist, dyaw, h_bad))
 
     orig = np.flatnonzero(~flip)
-    mix = tuple(float(w) for w in cfg["mix"])
+    w_pose, w_ego_pose, w_ego = (float(w) for w in cfg["mix"])
+    mix = (w_pose, w_ego_pose, w_ego)
     drawn = augment.assign_modalities(orig.size, mix, stage_rng(int(cfg["seed"]), RNG_MODALITY))
     mod_bad = np.zeros(n, dtype=bool)
     mod_bad[orig] = modality[orig] != drawn
