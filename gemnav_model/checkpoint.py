@@ -1,7 +1,8 @@
 """Resumable training state: one folder per saved step under ``RUN_DIR/checkpoints``.
 
 ``step_NNNNNNNN/state.pt`` holds the LoRA weights, the optimiser and scheduler state, every RNG
-state and the data position (micro-batches consumed per process), so ``--resume`` continues
+state, the data position (micro-batches consumed per process) and the fingerprints of the base
+model and manifests (``--resume`` refuses changed inputs), so ``--resume`` continues
 exactly where an uninterrupted run would be. A checkpoint is written to a temporary folder and
 renamed, so a kill during saving never leaves a half checkpoint that looks whole; the newest
 ``KEEP_CHECKPOINTS`` are kept.
@@ -46,7 +47,14 @@ def set_rng_state(state: dict[str, Any]) -> None:
 
 
 def save_checkpoint(
-    out: Path, step: int, model: Any, opt: Any, sched: Any, position: int, world_size: int = 1
+    out: Path,
+    step: int,
+    model: Any,
+    opt: Any,
+    sched: Any,
+    position: int,
+    world_size: int = 1,
+    inputs: dict[str, Any] | None = None,
 ) -> Path:
     """``checkpoints/step_NNNNNNNN/state.pt`` via a temporary folder and a rename."""
     root = out / CHECKPOINTS_DIR
@@ -64,6 +72,7 @@ def save_checkpoint(
             "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(),
             "rng": rng_state(),
+            "inputs": inputs or {},  # base model + manifest fingerprints (run.run_inputs)
         },
         tmp / STATE_FILE,
     )

@@ -13,7 +13,8 @@ indices become ``t - k*delta`` (k = H..1, clamped at 0, delta the manifest's his
 With ``--model`` and no ``--adapter`` the untrained base model is evaluated (its decode rate
 is expected near zero; it is reported like any other).
 
-Writes into ``--out`` (refusing existing results without ``--overwrite``): ``metrics.json``
+Writes into ``--out`` (a new or empty folder; one holding anything, earlier results or a
+user's files, only with ``--overwrite``): ``metrics.json``
 (per set, decode mode and group: see ``metrics.py``), ``metrics.md`` (the paper's Table 1
 layout), ``predictions.parquet`` (one row per evaluated manifest row and decode mode) and with
 ``--plot`` ``predictions_<set>.png`` (sample cards: view, true and predicted waypoints).
@@ -325,8 +326,19 @@ def _validate(args: argparse.Namespace) -> list[str]:
     out = args.out
     if out.exists() and not out.is_dir():
         problems.append(f"--out {out} exists and is not a folder")
-    elif (out / METRICS_JSON).exists() and not args.overwrite:
-        problems.append(f"--out {out} already holds {METRICS_JSON}; pass --overwrite to replace it")
+    elif out.is_dir() and not args.overwrite and (entries := sorted(os.listdir(out))):
+        if METRICS_JSON in entries:
+            problems.append(
+                f"--out {out} already holds {METRICS_JSON}; pass --overwrite to replace it"
+            )
+        else:
+            shown = ", ".join(entries[:5]) + (f", ... ({len(entries)})" if entries[5:] else "")
+            problems.append(
+                f"--out {out} is not empty and is not a gemnav-eval folder (it holds {shown}); "
+                f"gemnav-eval writes {METRICS_JSON}, {METRICS_MD}, {PREDICTIONS} and "
+                "predictions_*.png there, replacing files of those names: pick a new or empty "
+                "folder, or pass --overwrite to write into it anyway"
+            )
     return problems
 
 

@@ -1,8 +1,9 @@
 """Camera views: JPEG file or in-memory frame -> square RGB uint8 model input.
 
-One pipeline for training (``load_view`` on frame-store JPEGs) and deployment (``prepare_view``
-on a robot's BGR frame): crop box in source pixels, resize with ``cv2.INTER_AREA``, optional
-left-right mirror, RGB out.
+One pipeline for training (``load_view`` on frame-store JPEG files, ``decode_view`` on JPEG
+bytes: one decoder) and deployment (``decode_view`` on a robot's JPEG bytes, ``prepare_view`` on
+a raw BGR array from a live camera): crop box in source pixels, resize with ``cv2.INTER_AREA``,
+optional left-right mirror, RGB out.
 
 Crop modes (paper, appendix "Crop-mode ablation"):
 
@@ -17,7 +18,7 @@ exactly ``view[:, ::-1]`` of the unflipped one (mirroring before an off-centre c
 Fast path: libjpeg can decode at 1/2, 1/4 or 1/8 scale (a scaled IDCT; Huffman decoding costs
 the same, so 1/2 saves ~25% of the decode of a q90 frame), and the resize then reads a 4x, 16x or
 64x smaller image: on a 1280x720 frame the two together are ~1.6x faster than a full decode.
-``load_view`` reads the frame size from the JPEG header and picks the largest factor that keeps
+``decode_view`` reads the frame size from the JPEG header and picks the largest factor that keeps
 the crop box at least ``size`` pixels on both axes, so the final resize is still a downscale and
 the output matches the full-decode output closely.
 """
@@ -107,9 +108,8 @@ def load_view(
     flip: bool = False,
     size: int = 224,
 ) -> np.ndarray:
-    """Decode a JPEG view and run ``prepare_view``'s pipeline; returns (size, size, 3) RGB uint8.
+    """Read a JPEG file and ``decode_view`` it; returns (size, size, 3) RGB uint8.
 
-    Decodes at 1/2, 1/4 or 1/8 scale when the crop box allows it (see module docstring).
     Raises GemNavModelError naming the file when it is missing, not a JPEG, or corrupt.
     """
     _check_crop(crop)
@@ -121,25 +121,45 @@ def load_view(
         raise GemNavModelError(
             f"{path}: cannot read image file ({exc.strerror or exc}); check the frame store path"
         ) from exc
-    width, height = _jpeg_size(data, path)
+    return decode_view(data, crop=crop, flip=flip, size=size, source=path)
+
+
+def decode_view(
+    data: bytes,
+    *,
+    crop: CropMode = "stretch",
+    flip: bool = False,
+    size: int = 224,
+    source: str | Path = "JPEG bytes",
+) -> np.ndarray:
+    """Decode JPEG bytes and run ``prepare_view``'s pipeline; returns (size, size, 3) RGB uint8.
+
+    The one decoder of training, the evaluator and a policy fed JPEG bytes: it decodes at 1/2,
+    1/4 or 1/8 scale when the crop box allows it (see module docstring), so its pixels can
+    differ by a level or two from ``prepare_view`` on a full decode of the same file.
+    ``source`` names the data in error messages (GemNavModelError: not a JPEG, or corrupt).
+    """
+    _check_crop(crop)
+    _check_size(size)
+    width, height = jpeg_size(data, source)
     box = crop_box(width, height, crop)
     factor, flag = _reduction(box, size)
     decoded = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flag | _IGNORE_ORIENTATION)
     if decoded is None:
         raise GemNavModelError(
-            f"{path}: JPEG could not be decoded (header says {width}x{height}, "
+            f"{source}: JPEG could not be decoded (header says {width}x{height}, "
             f"{len(data)} bytes); the file is corrupt, re-extract it"
         )
     expected = (-(-height // factor), -(-width // factor))
     if decoded.shape[:2] != expected:
         raise GemNavModelError(
-            f"{path}: decoded size {decoded.shape[1]}x{decoded.shape[0]} at 1/{factor} does not "
-            f"match the header size {width}x{height}; the file is corrupt, re-extract it"
+            f"{source}: decoded size {decoded.shape[1]}x{decoded.shape[0]} at 1/{factor} does "
+            f"not match the header size {width}x{height}; the file is corrupt, re-extract it"
         )
     return _finish(_reduced_region(decoded, box, factor), size, flip, bgr=True)
 
 
-def _jpeg_size(data: bytes, path: Path) -> tuple[int, int]:
+def jpeg_size(data: bytes, source: str | Path = "JPEG bytes") -> tuple[int, int]:
     """``(width, height)`` from the JPEG header, without decoding pixels.
 
     ``jpeg_info`` also checks the end-of-image marker, which catches truncated files (cv2 would
@@ -149,10 +169,13 @@ def _jpeg_size(data: bytes, path: Path) -> tuple[int, int]:
         info = jpeg_info(data)
     except JpegError as exc:
         raise GemNavModelError(
-            f"{path}: not a complete JPEG ({exc}); frame-store views must be whole JPEG files, "
-            "re-extract it"
+            f"{source}: not a complete JPEG ({exc}); views must be whole JPEG files "
+            "(re-extract a frame-store file)"
         ) from exc
     return info.width, info.height
+
+
+_jpeg_size = jpeg_size  # the name the tests of the reduced decode use
 
 
 def _reduction(box: tuple[int, int, int, int], size: int) -> tuple[int, int]:

@@ -10,8 +10,13 @@ image, as on the robot) in two modes: ``baseline`` (dynamic KV cache, eager, the
 every image every step) and ``optimized`` (one static KV cache reused by every configuration,
 the decode step compiled, the goal image's features computed once). Times are whole steps
 (preprocessing to parsed output), ``--warmup`` runs dropped (compilation happens there), then
-mean, median and p95 over ``--runs``. Without a trained adapter (random or untrained weights)
-every end token is suppressed so that both modes decode the full 18 tokens.
+mean, median and p95 over ``--runs``. The header says which optimisations ``optimized`` holds
+on the device; a verdict line per configuration gives optimized/baseline and whether the
+tokens agree (stderr with ``--json``, whose stdout is JSON lines only). On CPU the static cache
+without compilation is not faster than the dynamic cache (eager kernels either way, plus a
+separate vision pass); the gain there comes from the compiled decode step, hence
+``--compile on`` by default. Without a trained adapter (random or untrained
+weights) every end token is suppressed so that both modes decode the full 18 tokens.
 
 ``--random-e2b`` builds Gemma-4-E2B's architecture as transformers' converter defines it
 (text: 35 layers, hidden 1536, 20 KV-shared layers, double-wide MLP, per-layer inputs 256, vocab
@@ -46,6 +51,7 @@ GOALS = {"pose": MODALITY_POSE, "pose+ego": MODALITY_EGO_POSE}
 CAMERA_HW = (720, 1280)
 E2B_SOFT_TOKENS = 280
 N_FRAME_POOL = 8
+VERDICT_MARGIN = 0.03  # a mean ratio within 3% of 1 is run-to-run noise on a shared machine
 
 
 # --- the real E2B architecture with random weights --------------------------------------------
@@ -299,18 +305,65 @@ def latency(args: argparse.Namespace) -> int:
                     )
                 rows[-1]["speedup"] = rows[-2]["mean_ms"] / rows[-1]["mean_ms"]
                 rows[-1]["speedup_median"] = rows[-2]["median_ms"] / rows[-1]["median_ms"]
+                rows[-1]["ratio_mean"] = 1 / rows[-1]["speedup"]  # optimized / baseline
+                rows[-1]["ratio_median"] = 1 / rows[-1]["speedup_median"]
                 if args.json:
                     print(json.dumps(rows[-2]), flush=True)
                     print(json.dumps(rows[-1]), flush=True)
-    if not args.json:
-        print(table(rows))
+                    print(verdict(rows[-2], rows[-1]), file=sys.stderr, flush=True)
+        what = optimizations(policy.compile, policy.model.device.type)
+    if args.json:
+        print(what, file=sys.stderr)
+    else:
+        print(table(rows, what))
+        print()
+        print("\n".join(verdict(b, o) for b, o in zip(rows[::2], rows[1::2], strict=True)))
     return 0
 
 
-def table(rows: Sequence[dict[str, Any]]) -> str:
+def optimizations(compiled: bool, device_type: str) -> str:
+    """What ``optimized`` means in this run: the header line of the table."""
+    parts = [
+        "static KV cache (one buffer for every configuration, reset per step)",
+        "goal-image features computed once and reused (pose+ego configurations)",
+        "decode step compiled with torch.compile"
+        if compiled
+        else "decode step NOT compiled (--compile off)",
+    ]
+    text = f"optimized on {device_type} = " + " + ".join(parts)
+    if device_type == "cpu" and not compiled:
+        text += (
+            "; on CPU the static cache alone is not faster than the dynamic one: use --compile on"
+        )
+    return text
+
+
+def verdict(base: dict[str, Any], opt: dict[str, Any]) -> str:
+    """One line per configuration: optimized/baseline ratio and whether the tokens agree."""
+    ratio = opt["mean_ms"] / base["mean_ms"]
+    faster = (
+        "optimized faster"
+        if ratio < 1 - VERDICT_MARGIN
+        else "optimized slower"
+        if ratio > 1 + VERDICT_MARGIN
+        else f"no clear difference: within {VERDICT_MARGIN:.0%}"
+    )
+    same = (
+        "yes"
+        if opt["tokens_match_baseline"]
+        else "NO (a bug: the optimisations must not change tokens)"
+    )
+    return (
+        f"verdict {opt['config']}: optimized/baseline {ratio:.2f}x mean, "
+        f"{opt['median_ms'] / base['median_ms']:.2f}x median ({faster}); tokens equal: {same}"
+    )
+
+
+def table(rows: Sequence[dict[str, Any]], what: str = "") -> str:
     head = (
         f"model: {rows[0]['model']}  device: {rows[0]['device']}  dtype: {rows[0]['dtype']}  "
         f"runs: {rows[0]['runs']} after {rows[0]['warmup']} warm-up\n"
+        + (f"{what}\n" if what else "")
     )
     lines = [
         head,

@@ -4,12 +4,18 @@
     out = policy.step(frame_bgr, goal_xy=(4.0, -1.0))           # pose goal (modality 4)
     out = policy.step(frame_bgr, goal_image=goal_bgr)           # image goal (6)
     out = policy.step(frame_bgr, goal_image=goal_bgr, goal_xy=(4.0, -1.0))  # both (5)
+    out = policy.step(jpeg_bytes, goal_image="goal.jpg", goal_xy=(4.0, -1.0))  # JPEG in
     if out.goal_reached: ...; elif out.kind == "trajectory": follow(out.waypoints_m)  # (8, 2) m
 
-Preprocessing and prompt are the training ones: ``images.prepare_view`` with the run's crop mode
-and image size (frames are BGR, as from cv2, unless ``bgr=False``), ``prompt.encode`` with the
-run's token mapping. The modality follows from the goals given: image only 6, coordinate only 4,
-both 5, neither an error.
+Preprocessing and prompt are the training ones, with the run's crop mode, image size and token
+mapping (``prompt.encode``). Each image is JPEG bytes or a JPEG file path, decoded by
+``images.decode_view`` exactly as training and the evaluator decode frame-store files, or a raw
+HxWx3 uint8 array from a live camera (BGR, as from cv2, unless ``bgr=False``), prepared by
+``images.prepare_view`` from the full-resolution pixels: on a frame at least twice the model
+size the two differ by a level or two per pixel (training decodes at reduced scale), so feed
+JPEG bytes where the camera gives them and bit-identical preprocessing matters (inputs.py).
+The modality follows from the goals given: image only 6, coordinate only 4, both 5, neither an
+error.
 
 Documented behaviour on unusual input:
 
@@ -18,8 +24,9 @@ Documented behaviour on unusual input:
   fewer past frames exist, repeat the oldest one (training clamps indices at frame 0).
 - A goal coordinate outside the value bins' range [-15, 15] m is clamped to it; the output says
   so (``goal_clamped``, ``warnings``) and a ``UserWarning`` is issued.
-- Images must be HxWx3 uint8 arrays at least ``MIN_SIDE_PX`` on each side, history frames the
-  current frame's size; anything else is a ``GemNavModelError`` naming the image.
+- Images must be HxWx3 uint8 arrays or whole JPEGs, at least ``inputs.MIN_SIDE_PX`` on each
+  side, history frames the current frame's size; anything else is a ``GemNavModelError``
+  naming the image.
 - An output that is neither a trajectory nor a stop sequence is ``kind == "invalid"`` with no
   waypoints: the caller should hold position and step again.
 
@@ -33,7 +40,6 @@ the model through ``mm_encoder_outputs``.
 
 from __future__ import annotations
 
-import hashlib
 import time
 import warnings
 from collections import OrderedDict
@@ -46,9 +52,6 @@ import numpy as np
 import torch
 
 from gemnav_data.manifest import (
-    MODALITY_EGO,
-    MODALITY_EGO_POSE,
-    MODALITY_POSE,
     N_WAYPOINTS,
     TARGET_REACHED,
     TARGET_TRAJECTORY,
@@ -63,14 +66,24 @@ from gemnav_model.generation import (
     parse_generation,
     stop_ids,
 )
-from gemnav_model.images import CROP_MODES, prepare_view
+from gemnav_model.images import CROP_MODES
+from gemnav_model.inputs import (
+    Frame,
+    ImageInput,
+    as_frame,
+    check_history,
+    digest,
+    frame_key,
+    goal_coordinate,
+    modality_of,
+    view,
+)
 from gemnav_model.loading import load_model, load_processor, model_fingerprint, resolve_dtype
 from gemnav_model.lora import LoraSettings, apply_lora, load_adapter_weights, read_adapter_config
 from gemnav_model.prompt import PromptInputs, encode, has_goal_image
 from gemnav_model.run import check_compatible, read_run_info
 from gemnav_model.tokens import BOUND_M, TokenMap
 
-MIN_SIDE_PX = 16
 DEFAULT_IMAGE_SIZE = 224
 DEFAULT_CROP = "stretch"
 GOAL_CACHE_SIZE = 4
@@ -113,17 +126,6 @@ class PolicyOutput:
 
 def _as_xy(wp: np.ndarray | None) -> np.ndarray | None:
     return None if wp is None else np.asarray(wp, np.float64).reshape(N_WAYPOINTS, 2)
-
-
-def _digest(*parts: Any) -> str:
-    h = hashlib.sha1()
-    for p in parts:
-        if isinstance(p, np.ndarray):
-            h.update(f"{p.shape}{p.dtype}".encode())
-            h.update(np.ascontiguousarray(p).data)
-        else:
-            h.update(repr(p).encode())
-    return h.hexdigest()
 
 
 class _Runtime:
@@ -279,45 +281,25 @@ class Policy:
     # --- the robot API -----------------------------------------------------------------------
     def step(
         self,
-        current_image: np.ndarray,
-        goal_image: np.ndarray | None = None,
+        current_image: ImageInput,
+        goal_image: ImageInput | None = None,
         goal_xy: Sequence[float] | np.ndarray | None = None,
-        history: Sequence[np.ndarray] = (),
+        history: Sequence[ImageInput] = (),
     ) -> PolicyOutput:
-        """One control step: raw frames in (HxWx3 uint8), waypoints or a stop signal out."""
+        """One control step: camera frames in, waypoints or a stop signal out.
+
+        Each image is JPEG bytes or a JPEG file path (decoded exactly as training and the
+        evaluator decode frames) or a raw HxWx3 uint8 array (``prepare_view``); see inputs.py.
+        """
         t0 = self._now()
         notes: list[str] = []
-        if goal_image is None and goal_xy is None:
-            raise GemNavModelError(
-                "Policy.step: no goal; pass goal_image (ego, modality 6), goal_xy (pose, 4) "
-                "or both (5)"
-            )
-        modality = (
-            MODALITY_EGO_POSE
-            if goal_image is not None and goal_xy is not None
-            else MODALITY_EGO
-            if goal_image is not None
-            else MODALITY_POSE
-        )
-        history = list(history)
-        if len(history) != self.history:
-            raise GemNavModelError(
-                f"Policy.step: got {len(history)} history frames, this policy's window is "
-                f"h={self.history} (trained with h={self.trained_history}); pass exactly h past "
-                "frames, oldest first "
-                "(repeat the oldest at start-up), or load with history=N for an unmatched window"
-            )
-        self._check_image("current_image", current_image)
-        for k, img in enumerate(history):
-            self._check_image(f"history[{k}]", img)
-            if img.shape != current_image.shape:
-                raise GemNavModelError(
-                    f"Policy.step: history[{k}] is {img.shape}, the current frame "
-                    f"{current_image.shape}; history frames come from the same camera"
-                )
+        modality = modality_of(goal_image is not None, goal_xy is not None)
+        current = as_frame("current_image", current_image)
+        past = [as_frame(f"history[{k}]", img) for k, img in enumerate(history)]
+        check_history(past, current, self.history, self.trained_history)
         xy, clamped = None, False
         if goal_xy is not None:
-            xy, clamped = self._goal_coordinate(goal_xy)
+            xy, clamped = goal_coordinate(goal_xy)
             if clamped:
                 msg = (
                     f"goal_xy {np.asarray(goal_xy, float).tolist()} m is outside the value bins' "
@@ -328,19 +310,19 @@ class Policy:
                 warnings.warn(msg, UserWarning, stacklevel=2)
         goal_key, goal_view = None, None
         if goal_image is not None:
-            self._check_image("goal_image", goal_image)
+            goal = as_frame("goal_image", goal_image)
             if self.optimized:
                 # The goal's identity: its bytes and how they are prepared (hashing a 1280x720
                 # frame takes ~2 ms, far less than its vision-tower pass).
-                goal_key = _digest(goal_image, self.crop, self.image_size, self.bgr)
+                goal_key = frame_key(goal, self.crop, self.image_size, self.bgr)
                 goal_view = self._rt.goal_views.get(goal_key)
             if goal_view is None:
-                goal_view = self._prepare("goal_image", goal_image)
+                goal_view = self._view(goal)
                 if goal_key is not None:
                     self._remember(self._rt.goal_views, goal_key, goal_view)
         inputs = PromptInputs(
-            history_views=[self._prepare(f"history[{k}]", h) for k, h in enumerate(history)],
-            current_view=self._prepare("current_image", current_image),
+            history_views=[self._view(f) for f in past],
+            current_view=self._view(current),
             goal_view=goal_view,
             goal_xy_m=xy,
             modality=modality,
@@ -451,7 +433,7 @@ class Policy:
             if not has_goal_image(inputs.modality):
                 return fresh, False
             assert inputs.goal_view is not None
-            key = goal_key or _digest(inputs.goal_view, self.crop, self.image_size)
+            key = goal_key or digest("view", inputs.goal_view)
             goal = self._rt.goal_feats.get(key)
             reused = goal is not None
             if goal is None:
@@ -486,42 +468,12 @@ class Policy:
         while len(store) > GOAL_CACHE_SIZE:
             store.popitem(last=False)
 
-    def _goal_coordinate(self, goal_xy: Sequence[float] | np.ndarray) -> tuple[np.ndarray, bool]:
-        xy = np.asarray(goal_xy, dtype=np.float64)
-        if xy.shape != (2,) or not np.isfinite(xy).all():
-            raise GemNavModelError(
-                f"Policy.step: goal_xy must be two finite numbers (x forward, y left, "
-                f"metres, body frame), got {np.asarray(goal_xy).tolist()!r}"
-            )
-        clamped = np.clip(xy, -BOUND_M, BOUND_M)
-        return clamped, bool((clamped != xy).any())
+    def _view(self, frame: Frame) -> np.ndarray:
+        return view(frame, crop=self.crop, size=self.image_size, bgr=self.bgr)
 
-    @staticmethod
-    def _check_image(name: str, img: Any) -> None:
-        if not isinstance(img, np.ndarray):
-            raise GemNavModelError(
-                f"Policy.step: {name} must be a numpy HxWx3 uint8 array, got {type(img).__name__}"
-            )
-        if img.ndim != 3 or img.shape[2] != 3:
-            raise GemNavModelError(
-                f"Policy.step: {name} has shape {img.shape}; expected HxWx3 (3 colour "
-                "channels, BGR from cv2); convert grayscale/BGRA with cv2.cvtColor"
-            )
-        if img.dtype != np.uint8:
-            raise GemNavModelError(
-                f"Policy.step: {name} has dtype {img.dtype}; expected uint8 (0-255)"
-            )
-        if min(img.shape[:2]) < MIN_SIDE_PX:
-            raise GemNavModelError(
-                f"Policy.step: {name} is {img.shape[1]}x{img.shape[0]} px; frames must be "
-                f"at least {MIN_SIDE_PX} px on each side"
-            )
-
-    def _prepare(self, name: str, img: np.ndarray) -> np.ndarray:
-        try:
-            return prepare_view(img, crop=self.crop, size=self.image_size, bgr=self.bgr)  # type: ignore[arg-type]
-        except ValueError as exc:
-            raise GemNavModelError(f"Policy.step: {name}: {exc}") from exc
+    def _prepare(self, name: str, image: ImageInput) -> np.ndarray:
+        """The model view of one image argument, as ``step`` makes it."""
+        return self._view(as_frame(name, image))
 
     def _now(self) -> float:
         if self.model.device.type == "cuda":

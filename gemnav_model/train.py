@@ -9,7 +9,9 @@ Order of work (every bad input is reported before the first training step):
    per step, a fixed step budget; samples in the seeded order of ``schedule.sample_order``,
    rank r of W taking every W-th (DDP via torchrun);
 4. every ``save_every`` steps a checkpoint (adapter, optimiser, scheduler, RNG, data position);
-   ``--resume`` restarts from the latest one and reproduces the uninterrupted run;
+   ``--resume`` restarts from the latest one and reproduces the uninterrupted run, and refuses
+   a base model or manifest whose fingerprint differs from the one saved when the run started;
+   a new run refuses a non-empty --out that is not a gemnav-train run unless --overwrite;
 5. the adapter in peft's format in RUN_DIR, beside gemnav.json (see run.py) and metrics.jsonl.
 """
 
@@ -17,7 +19,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import sys
 import time
 from contextlib import nullcontext
@@ -55,12 +56,15 @@ from gemnav_model.lora import (
 from gemnav_model.loss import total_loss
 from gemnav_model.prompt import IGNORE_INDEX
 from gemnav_model.run import (
-    CHECKPOINTS_DIR,
+    INPUTS_KEY,
     METRICS_FILE,
     RUN_CONFIG_FILE,
     RUN_INFO_FILE,
     check_compatible,
+    check_same_inputs,
     file_fingerprint,
+    prepare_run_dir,
+    run_inputs,
     write_run_info,
 )
 from gemnav_model.schedule import sample_order, shard
@@ -130,37 +134,7 @@ class Prepared:
     base_fingerprint: str
     init_dir: Path | None
     init_info: dict[str, Any] | None
-
-
-def prepare_run_dir(cfg: TrainConfig, resume: bool, overwrite: bool, d: Dist) -> Path:
-    out = Path(cfg.out)
-    cfg_path = out / RUN_CONFIG_FILE
-    if resume:
-        if not cfg_path.is_file():
-            raise GemNavModelError(
-                f"{out}: nothing to resume (no {RUN_CONFIG_FILE}); start it without --resume"
-            )
-        saved = configmod.from_dict(json.loads(cfg_path.read_text()), source=str(cfg_path))
-        changed = configmod.diff(saved, cfg)
-        if changed:
-            raise GemNavModelError(
-                f"{out}: --resume with a different config than the run's: " + "; ".join(changed)
-            )
-        return out
-    made = [p.name for p in (cfg_path, out / RUN_INFO_FILE, out / CHECKPOINTS_DIR) if p.exists()]
-    if made and not overwrite:
-        raise GemNavModelError(
-            f"{out}: already holds a run ({', '.join(made)}); pass --resume to continue it or "
-            "--overwrite to start over"
-        )
-    if d.main:
-        if made:
-            for p in (out / CHECKPOINTS_DIR,):
-                shutil.rmtree(p, ignore_errors=True)
-            for name in (RUN_CONFIG_FILE, RUN_INFO_FILE, METRICS_FILE):
-                (out / name).unlink(missing_ok=True)
-        out.mkdir(parents=True, exist_ok=True)
-    return out
+    inputs: dict[str, Any]  # base model and manifest fingerprints (run.run_inputs)
 
 
 def prepare(
@@ -204,9 +178,20 @@ def prepare(
             )
         init_info = check_compatible(init_dir, base_fp, token_map)
         read_adapter_config(init_dir)
-    out = prepare_run_dir(cfg, resume, overwrite, d)
+    inputs = run_inputs(cfg.model, base_fp, manifests)
+    out = prepare_run_dir(cfg, inputs, resume, overwrite, main=d.main)
     return Prepared(
-        cfg, out, manifests, datasets, processor, token_map, depths[0], base_fp, init_dir, init_info
+        cfg,
+        out,
+        manifests,
+        datasets,
+        processor,
+        token_map,
+        depths[0],
+        base_fp,
+        init_dir,
+        init_info,
+        inputs,
     )
 
 
@@ -231,7 +216,7 @@ def train(
         dist.barrier()  # every rank has checked the run folder before rank 0 writes into it
     out = prep.out
     if d.main and not resume:
-        write_json_atomic(cfg.as_dict(), out / RUN_CONFIG_FILE)
+        write_json_atomic({**cfg.as_dict(), INPUTS_KEY: prep.inputs}, out / RUN_CONFIG_FILE)
     device = pick_device(cfg, d)
     dtype = resolve_dtype(device, cfg.dtype)
 
@@ -268,6 +253,8 @@ def train(
         ckpt = latest_checkpoint(out)
         if ckpt is not None:
             state = torch.load(ckpt / STATE_FILE, map_location=device, weights_only=False)
+            if state.get("inputs"):
+                check_same_inputs(state["inputs"], prep.inputs, ckpt)
             set_peft_model_state_dict(peft_model, state["adapter"])
             opt.load_state_dict(state["optimizer"])
             sched.load_state_dict(state["scheduler"])
@@ -320,11 +307,14 @@ def train(
         dynamic_ncols=True,
     )
     t_log, n_since = time.perf_counter(), 0
+    seen: list[list[int]] = []  # [manifest index, sample_id] of each sample since the last log
     for step in range(start_step, cfg.steps):
         lr_now = sched.get_last_lr()[0]
         sums = torch.zeros(3, dtype=torch.float64)
         for micro in range(cfg.grad_accum):
             batch = next(batches)
+            k = step * cfg.grad_accum + micro  # this process's k-th sample (``mine[k]``)
+            seen.append([int(mine[k, 0]), int(batch["sample_id"])])
             n_target = int((batch["labels"] != IGNORE_INDEX).sum())
             sync = micro == cfg.grad_accum - 1 or d.world == 1
             ctx = train_model.no_sync() if not sync else nullcontext()
@@ -355,21 +345,29 @@ def train(
         done = step + 1
         bar.update(1)
         bar.set_postfix(loss=f"{means[0]:.4f}")
-        if d.main and (done % cfg.log_every == 0 or done == cfg.steps):
+        if done % cfg.log_every == 0 or done == cfg.steps:
+            rank_samples = _gather_over_ranks(seen, d)  # every rank takes part
+            seen = []
             now = time.perf_counter()
-            row = {
-                "step": done,
-                "loss": means[0],
-                "loss_ce": means[1],
-                "loss_aux": means[2],
-                "lr": lr_now,
-                "samples_per_s": n_since / max(now - t_log, 1e-9),
-            }
-            with metrics_path.open("a") as f:
-                f.write(json.dumps(row) + "\n")
+            if d.main:
+                row = {
+                    "step": done,
+                    "loss": means[0],
+                    "loss_ce": means[1],
+                    "loss_aux": means[2],
+                    "lr": lr_now,
+                    "samples_per_s": n_since / max(now - t_log, 1e-9),
+                    # per process: the [manifest index, sample_id] it trained on since the last
+                    # line, so each rank's share of the data can be read back
+                    "samples": rank_samples,
+                }
+                with metrics_path.open("a") as f:
+                    f.write(json.dumps(row) + "\n")
             t_log, n_since = now, 0
         if cfg.save_every and done % cfg.save_every == 0 and done < cfg.steps and d.main:
-            save_checkpoint(out, done, peft_model, opt, sched, done * cfg.grad_accum, d.world)
+            save_checkpoint(
+                out, done, peft_model, opt, sched, done * cfg.grad_accum, d.world, prep.inputs
+            )
         if stop_after is not None and done >= stop_after:
             bar.close()
             raise _SimulatedKillError(f"stopped after step {done}")
@@ -383,6 +381,16 @@ def train(
 
         dist.barrier()
         dist.destroy_process_group()
+    return out
+
+
+def _gather_over_ranks(items: list[list[int]], d: Dist) -> list[list[list[int]]]:
+    if d.world == 1:
+        return [items]
+    import torch.distributed as dist
+
+    out: list[Any] = [None] * d.world
+    dist.all_gather_object(out, items)
     return out
 
 

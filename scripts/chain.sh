@@ -15,10 +15,13 @@
 #     STEPS         steps per phase (default: the recipes' 40000); a few for the tiny model
 #     FRAMES_DIR    folder holding the corpus frame stores, e.g. data/frames (default: frames)
 #     MANIFEST_DIR  default: manifests
-#     RUNS_DIR      default: runs; phases go to RUNS_DIR/${CHAIN}_h${H}_${CROP}/{seed,A,B,C1,C2}
+#     RUNS_DIR      default: runs; phases go to RUNS_DIR/${CHAIN}_h${H}_<crop>/{seed,...,C2}
 #   Environment:
-#     CHAIN=chain   recipe set: chain (distance sampler) or frame (frame-mode sampler ablation)
-#     CROP=stretch  crop mode for every phase: stretch, top or center (crop-mode ablation)
+#     CHAIN=chain   recipe set under recipes/train/: chain (distance sampler), frame (frame-mode
+#                   sampler ablation), crop_top or crop_center (crop-mode ablation: the chain
+#                   recipes with crop = "top" / "center")
+#     CROP=         override the recipes' crop mode for every phase (stretch, top or center);
+#                   unset: each recipe's own (the folder name uses the seed recipe's)
 #     EXTRA="..."   more gemnav-train flags for every phase (e.g. "--num-workers 4")
 #     TRAIN=gemnav-train   the trainer; several GPUs: TRAIN="torchrun --nproc-per-node 4 $(command -v gemnav-train)"
 #
@@ -27,7 +30,7 @@
 set -euo pipefail
 
 if [[ $# -lt 2 ]]; then
-    sed -n '2,27p' "$0" >&2
+    sed -n '2,30p' "$0" >&2
     exit 2
 fi
 MODEL_DIR=$1
@@ -37,14 +40,25 @@ FRAMES_DIR=${4:-frames}
 MANIFEST_DIR=${5:-manifests}
 RUNS_DIR=${6:-runs}
 CHAIN=${CHAIN:-chain}
-CROP=${CROP:-stretch}
+CROP=${CROP:-}
 TRAIN=${TRAIN:-gemnav-train}
 read -r -a EXTRA_ARGS <<< "${EXTRA:-}"
 
 HERE=$(cd "$(dirname "$0")/.." && pwd)
 RECIPES="$HERE/recipes/train/$CHAIN"
-CHAIN_DIR="$RUNS_DIR/${CHAIN}_h${H}_${CROP}"
-[[ -d "$RECIPES" ]] || { echo "chain.sh: no recipe set $RECIPES (CHAIN=chain|frame)" >&2; exit 2; }
+[[ -d "$RECIPES" ]] || {
+    echo "chain.sh: no recipe set $RECIPES (CHAIN=chain|frame|crop_top|crop_center)" >&2
+    exit 2
+}
+CROP_ARGS=()
+if [[ -n "$CROP" ]]; then
+    CROP_ARGS=(--crop "$CROP")
+    CROP_LABEL=$CROP
+else
+    CROP_LABEL=$(sed -n 's/^crop *= *"\([a-z]*\)".*/\1/p' "$RECIPES/seed.toml")
+    CROP_LABEL=${CROP_LABEL:-stretch}
+fi
+CHAIN_DIR="$RUNS_DIR/${CHAIN}_h${H}_${CROP_LABEL}"
 mkdir -p "$CHAIN_DIR"
 
 phase() {
@@ -58,7 +72,7 @@ phase() {
     # shellcheck disable=SC2086  # TRAIN may be a command with arguments
     $TRAIN --recipe "$RECIPES/$name.toml" --history "$H" --model "$MODEL_DIR" \
         --frames "$FRAMES_DIR" --manifest-dir "$MANIFEST_DIR" --runs-dir "$CHAIN_DIR" \
-        --out "$out" --crop "$CROP" ${STEPS:+--steps "$STEPS"} \
+        --out "$out" ${CROP_ARGS[@]+"${CROP_ARGS[@]}"} ${STEPS:+--steps "$STEPS"} \
         ${resume[@]+"${resume[@]}"} ${EXTRA_ARGS[@]+"${EXTRA_ARGS[@]}"}
 }
 

@@ -60,8 +60,15 @@ def token_map(tiny_processor: Any) -> Any:
     return TokenMap.from_tokenizer(tiny_processor.tokenizer)
 
 
-def write_frame_store(root: Path, corpus: str = "synth", seed: int = 0) -> Path:
-    """A corpus folder of N_TRAJ trajectories x N_FRAMES small JPEGs (a ramp and a corner mark)."""
+def write_frame_store(
+    root: Path,
+    corpus: str = "synth",
+    seed: int = 0,
+    width: int = IMG_W,
+    height: int = IMG_H,
+) -> Path:
+    """A corpus folder of N_TRAJ trajectories x N_FRAMES JPEGs (a ramp and a corner mark), small
+    by default; at 1280x720 the reduced-size decode of ``images.decode_view`` is exercised."""
     rng = np.random.default_rng(seed)
     store = root / corpus
     store.mkdir(parents=True)
@@ -70,11 +77,11 @@ def write_frame_store(root: Path, corpus: str = "synth", seed: int = 0) -> Path:
         traj = f"traj{k:02d}"
         (store / traj / "frames").mkdir(parents=True)
         for f in range(N_FRAMES):
-            img = np.zeros((IMG_H, IMG_W, 3), np.uint8)
-            img[:, :, 0] = np.linspace(0, 255, IMG_W, dtype=np.uint8)[None, :]  # left-right ramp
+            img = np.zeros((height, width, 3), np.uint8)
+            img[:, :, 0] = np.linspace(0, 255, width, dtype=np.uint8)[None, :]  # left-right ramp
             img[:, :, 1] = (40 * k + 5 * f) % 256
-            img[: IMG_H // 4, : IMG_W // 4, 2] = 255  # an asymmetric mark: flips are visible
-            img[:, :, 2] += rng.integers(0, 30, size=(IMG_H, IMG_W), dtype=np.uint8)
+            img[: height // 4, : width // 4, 2] = 255  # an asymmetric mark: flips are visible
+            img[:, :, 2] += rng.integers(0, 30, size=(height, width), dtype=np.uint8)
             ok, buf = cv2.imencode(".jpg", img)
             assert ok
             (store / traj / frame_name(f)).write_bytes(buf.tobytes())
@@ -86,8 +93,8 @@ def write_frame_store(root: Path, corpus: str = "synth", seed: int = 0) -> Path:
             xyz,
             quat,
             np.zeros((n, 3)),
-            np.full(n, IMG_W),
-            np.full(n, IMG_H),
+            np.full(n, width),
+            np.full(n, height),
         )
         write_table_atomic(table, store / traj / POSES_FILE)
         rows.append(
@@ -160,9 +167,11 @@ def write_test_manifest(
     corpus: str = "synth",
     seed: int = 0,
     modalities: tuple[int, ...] = (4, 5, 6),
+    overwrite: bool = False,
 ) -> Path:
     table = manifest_table(n_rows, history, corpus=corpus, seed=seed, modalities=modalities)
-    return write_manifest(table, {"build": {"seed": seed, "history": history}}, path)
+    meta = {"build": {"seed": seed, "history": history}}
+    return write_manifest(table, meta, path, overwrite=overwrite)
 
 
 @pytest.fixture(scope="session")

@@ -14,12 +14,13 @@ import numpy as np
 import pandas as pd
 import pytest
 from eval_fixtures import run_h0, run_h2  # noqa: F401
-from model_fixtures import data_dir, tiny_dir  # noqa: F401
+from model_fixtures import data_dir, tiny_dir, write_frame_store, write_test_manifest  # noqa: F401
 
 from gemnav_data.manifest import read_manifest
 from gemnav_model.dataset import ManifestDataset
 from gemnav_model.evaluate import SetResult, main, override_history, set_metrics
 from gemnav_model.generation import Prediction
+from gemnav_model.images import decode_view, prepare_view
 from gemnav_model.policy import Policy
 from gemnav_model.tokens import HALF_BIN_M, snap
 
@@ -89,6 +90,13 @@ def test_cli_writes_metrics_table_predictions_and_plot(eval_out: Path, data_dir:
             # Parse failures are counted in the decode rate, not raised.
             valid = (rows["pred_target"] != "invalid").mean()
             assert groups["combined"]["decode_rate"] == pytest.approx(valid)
+    # The trained fixture adapter decodes real trajectories: the waypoint path runs on model
+    # output, and ADE/FDE are finite numbers, not n/a.
+    comb = m["sets"]["in_distribution"]["decode"]["continuous"]["combined"]
+    assert comb["decode_rate"] > 0 and (preds["pred_target"] == "trajectory").any()
+    for mode in ("continuous", "snapped"):
+        c = m["sets"]["in_distribution"]["decode"][mode]["combined"]
+        assert np.isfinite(c["ade_m"]) and np.isfinite(c["fde_m"]) and 0 < c["ade_m"] < 30
     assert set(preds["sample_id"]) == set(df.loc[df["eval_subset"], "sample_id"])
     for _, r in preds.iterrows():
         assert (r["pred_waypoints"] is None) == (r["pred_target"] != "trajectory")
@@ -101,27 +109,29 @@ def test_cli_writes_metrics_table_predictions_and_plot(eval_out: Path, data_dir:
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
-def test_policy_step_equals_evaluator_row(eval_out: Path, run_h0: Path, data_dir: Path) -> None:
-    """A robot feeding the same camera frames gets what the evaluator recorded for the row."""
-    df, _ = read_manifest(data_dir / "manifests" / "m_h0.parquet")
-    preds = pd.read_parquet(eval_out / "predictions.parquet")
-    preds = preds[
-        (preds["set"] == "in_distribution") & (preds["decode"] == "continuous")
-    ].set_index("sample_id")
-    policy = Policy.load(adapter_dir=run_h0, compile=False)
-    frames = data_dir / "frames" / "synth"
-    rows = df[
-        df["eval_subset"] & ~df["flip"]
-    ]  # the evaluator mirrors flip rows; a robot never does
+def _compare_policy_with_evaluator(
+    policy: Policy, preds: pd.DataFrame, df: pd.DataFrame, frames: Path, jpeg: bool
+) -> list[str]:
+    """Policy.step on each non-flipped row's camera frames == the evaluator's recorded output.
+
+    ``jpeg``: frames go in as JPEG bytes (current) and a JPEG path (goal), the decode training
+    uses; otherwise as arrays from cv2.imread. Returns the kinds compared."""
+    preds = preds[(preds["decode"] == "continuous")].set_index("sample_id")
+    rows = df[df["eval_subset"] & ~df["flip"]]  # the evaluator mirrors flip rows; a robot never
     assert len(rows) >= 2
+    kinds = []
     for _, r in rows.iterrows():
 
-        def frame(traj: str, t: int) -> Any:
-            return cv2.imread(str(frames / traj / "frames" / f"{t:06d}.jpg"))
+        def frame(traj: str, t: int, as_path: bool = False) -> Any:
+            path = frames / traj / "frames" / f"{t:06d}.jpg"
+            if not jpeg:
+                return cv2.imread(str(path))
+            return path if as_path else path.read_bytes()
 
+        image_goal = r["modality"] in (5, 6)
         out = policy.step(
             frame(r["traj_id"], r["t"]),
-            goal_image=frame(r["goal_traj_id"], r["goal_t"]) if r["modality"] in (5, 6) else None,
+            goal_image=frame(r["goal_traj_id"], r["goal_t"], as_path=True) if image_goal else None,
             goal_xy=r["goal_xy"] if r["modality"] in (4, 5) else None,
         )
         want = preds.loc[r["sample_id"]]
@@ -133,6 +143,54 @@ def test_policy_step_equals_evaluator_row(eval_out: Path, run_h0: Path, data_dir
             np.testing.assert_allclose(
                 out.waypoints_m.reshape(-1), want["pred_waypoints"], atol=1e-5
             )
+        kinds.append(out.kind)
+    return kinds
+
+
+def test_policy_step_equals_evaluator_row(eval_out: Path, run_h0: Path, data_dir: Path) -> None:
+    """A robot feeding the same camera frames gets what the evaluator recorded for the row."""
+    df, _ = read_manifest(data_dir / "manifests" / "m_h0.parquet")
+    preds = pd.read_parquet(eval_out / "predictions.parquet")
+    preds = preds[preds["set"] == "in_distribution"]
+    policy = Policy.load(adapter_dir=run_h0, compile=False)
+    # 96x64 frames: no reduced decode, so raw arrays and JPEG bytes give the same views.
+    frames = data_dir / "frames" / "synth"
+    for jpeg in (False, True):
+        kinds = _compare_policy_with_evaluator(policy, preds, df, frames, jpeg)
+        assert "trajectory" in kinds  # real decoded waypoints compared, not only failures
+
+
+@pytest.fixture(scope="module")
+def camera_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 1280x720 frame store (the SCAND Spot size) and an h = 0 manifest over it."""
+    root = tmp_path_factory.mktemp("camera")
+    write_frame_store(root / "frames", corpus="cam", seed=5, width=1280, height=720)
+    write_test_manifest(root / "m_cam.parquet", history=0, corpus="cam", seed=0)
+    return root
+
+
+def test_policy_jpeg_input_equals_evaluator_on_1280x720_frames(
+    camera_data: Path, run_h0: Path, tmp_path: Path
+) -> None:
+    """On camera-sized frames training and the evaluator decode JPEGs at reduced scale; a
+    policy given the JPEG bytes (or path) decodes them the same way and agrees token for token."""
+    out = tmp_path / "cam_eval"
+    manifest = camera_data / "m_cam.parquet"
+    argv = ["--manifest", str(manifest), "--frames", str(camera_data / "frames"), "--out", str(out)]
+    assert main([*argv, "--adapter", str(run_h0), "--quiet", "--decode", "continuous"]) == 0
+    df, _ = read_manifest(manifest)
+    frames = camera_data / "frames" / "cam"
+    # The reduced decode is in play: a full-resolution decode + prepare_view (what a raw array
+    # gets) differs from it, so only the JPEG entry can reproduce the evaluator's pixels.
+    data = (frames / "traj00" / "frames" / "000003.jpg").read_bytes()
+    full = prepare_view(cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR))
+    diff = np.abs(decode_view(data).astype(int) - full.astype(int))
+    assert 0 < diff.max() <= 8
+    policy = Policy.load(adapter_dir=run_h0, compile=False)
+    kinds = _compare_policy_with_evaluator(
+        policy, pd.read_parquet(out / "predictions.parquet"), df, frames, jpeg=True
+    )
+    assert "trajectory" in kinds
 
 
 def test_untrained_baseline_is_reported(tiny_dir: Path, data_dir: Path, tmp_path: Path) -> None:
@@ -260,3 +318,22 @@ def test_selection_and_usage_errors(
         == 2
     )
     assert "go together" in capsys.readouterr().err
+
+
+def test_out_folder_with_user_files_needs_overwrite(
+    run_h0: Path, data_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.md").write_text("my notes")
+    (out / "predictions.parquet").write_text("not ours")
+    argv = _args(data_dir, out, "--adapter", str(run_h0), "--limit", "1")
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"--out {out} is not empty and is not a gemnav-eval folder" in err
+    assert "notes.md" in err and "--overwrite" in err
+    assert (out / "predictions.parquet").read_text() == "not ours"
+    assert sorted(p.name for p in out.iterdir()) == ["notes.md", "predictions.parquet"]
+    assert main([*argv, "--overwrite"]) == 0
+    assert (out / "notes.md").read_text() == "my notes"  # --overwrite replaces only our files
+    assert len(pd.read_parquet(out / "predictions.parquet")) == 2

@@ -10,6 +10,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -18,12 +19,14 @@ from model_fixtures import data_dir, tiny_dir  # noqa: F401
 
 from gemnav_model.errors import GemNavModelError
 from gemnav_model.generation import GenerateOptions, generate
+from gemnav_model.images import decode_view
 from gemnav_model.policy import Policy
 from gemnav_model.prompt import PromptInputs, encode
 
 RNG = np.random.default_rng(7)
 FRAMES = [RNG.integers(0, 256, (72, 128, 3), dtype=np.uint8) for _ in range(5)]
 GOAL = RNG.integers(0, 256, (60, 80, 3), dtype=np.uint8)
+JPEG = cv2.imencode(".jpg", FRAMES[0])[1].tobytes()
 
 
 @pytest.mark.parametrize(
@@ -155,6 +158,10 @@ def test_goal_outside_bins_is_clamped_and_reported(tiny_policy: Any) -> None:
         ({"current_image": FRAMES[0], "goal_xy": (1.0, float("nan"))}, "two finite numbers"),
         ({"current_image": FRAMES[0], "goal_xy": (1.0, 2.0, 3.0)}, "two finite numbers"),
         ({"current_image": FRAMES[0], "goal_xy": (1, 0), "history": [FRAMES[1]]}, "window is h=0"),
+        ({"current_image": b"not a jpeg", "goal_xy": (1, 0)}, "current_image: not a complete JPEG"),
+        ({"current_image": JPEG[:-40], "goal_xy": (1, 0)}, "current_image: not a complete JPEG"),
+        ({"current_image": "/no/such/frame.jpg", "goal_xy": (1, 0)}, "cannot read image file"),
+        ({"current_image": FRAMES[0], "goal_image": b"\xff\xd8"}, "goal_image: not a complete"),
     ],
 )
 def test_bad_inputs_are_clear_errors(tiny_policy: Any, kwargs: dict[str, Any], match: str) -> None:
@@ -168,8 +175,30 @@ def test_history_rules(tiny_policy: Any) -> None:
         h2.step(FRAMES[0], goal_xy=(1, 0), history=[FRAMES[1]])
     with pytest.raises(GemNavModelError, match="same camera"):
         h2.step(FRAMES[0], goal_xy=(1, 0), history=[FRAMES[1], FRAMES[2][:60]])
+    small = cv2.imencode(".jpg", GOAL)[1].tobytes()
+    with pytest.raises(
+        GemNavModelError, match=r"history\[1\] is 80x60 JPEG, the current frame 128x72"
+    ):
+        h2.step(JPEG, goal_xy=(1, 0), history=[JPEG, small])
     out = h2.step(FRAMES[0], goal_xy=(1, 0), history=[FRAMES[1], FRAMES[2]])
     assert out.history == 2
+
+
+def test_jpeg_bytes_and_paths_decode_as_in_training(tiny_policy: Any, tmp_path: Path) -> None:
+    """JPEG bytes or a file path go through images.decode_view, the training decoder."""
+    path = tmp_path / "frame.jpg"
+    path.write_bytes(JPEG)
+    pol = tiny_policy.variant(optimized=True)
+    want = decode_view(JPEG, crop=pol.crop, size=pol.image_size)
+    for given in (JPEG, bytearray(JPEG), memoryview(JPEG), path, str(path)):
+        np.testing.assert_array_equal(pol._prepare("current_image", given), want)
+    pol.clear_goal_cache()
+    a = pol.step(JPEG, goal_image=path, goal_xy=(2.0, 1.0))
+    b = pol.step(bytearray(JPEG), goal_image=JPEG, goal_xy=(2.0, 1.0))
+    assert not a.goal_features_reused and b.goal_features_reused  # same bytes: same goal
+    assert a.raw_tokens == b.raw_tokens
+    base = pol.variant(optimized=False).step(path, goal_image=JPEG, goal_xy=(2.0, 1.0))
+    assert base.raw_tokens == a.raw_tokens
 
 
 def test_adapter_load_and_mismatch(run_h0: Path, tiny_dir: Path, tmp_path: Path) -> None:

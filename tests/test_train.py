@@ -5,11 +5,16 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from model_fixtures import data_dir, tiny_dir, tiny_processor, token_map, write_test_manifest
@@ -100,7 +105,7 @@ def straight_run(tiny_dir: Path, data_dir: Path, pose_data: Path, tmp_path_facto
     return train(_cfg(tiny_dir, data_dir, pose_data, out), log=QUIET)
 
 
-def test_run_folder(straight_run: Path, tiny_dir: Path, token_map) -> None:
+def test_run_folder(straight_run: Path, tiny_dir: Path, pose_data: Path, token_map) -> None:
     info = json.loads((straight_run / "gemnav.json").read_text())
     assert info["token_map"] == token_map.to_json()
     assert info["history"] == 0 and info["crop"] == "stretch" and info["max_soft_tokens"] == 70
@@ -111,7 +116,20 @@ def test_run_folder(straight_run: Path, tiny_dir: Path, token_map) -> None:
         "[" + ",".join((straight_run / "metrics.jsonl").read_text().splitlines()) + "]"
     )
     assert [r["step"] for r in rows] == [1, 2, 3, 4]
-    assert set(rows[0]) == {"step", "loss", "loss_ce", "loss_aux", "lr", "samples_per_s"}
+    assert set(rows[0]) == {
+        "step",
+        "loss",
+        "loss_ce",
+        "loss_aux",
+        "lr",
+        "samples_per_s",
+        "samples",
+    }
+    # One process, one sample per step: [manifest index, sample_id] in the seeded order.
+    ds_ids = pd.read_parquet(pose_data / "pose.parquet")["sample_id"]
+    assert [r["samples"] for r in rows] == [
+        [[[0, int(ds_ids[i])]]] for i in sample_order([8], [1.0], 4, seed=0)[:, 1]
+    ]
     assert [r["lr"] for r in rows] == pytest.approx(
         [5e-4, 1e-3, 1e-3, 1e-3]
     )  # linear warm-up over 2
@@ -141,6 +159,144 @@ def test_resume_equals_an_uninterrupted_run(
     assert a.keys() == b.keys()
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert _metrics(out) == _metrics(straight_run)
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_resume_refuses_changed_inputs(tiny_dir: Path, data_dir: Path, tmp_path: Path) -> None:
+    """A manifest or base model that changed since the run started is refused on --resume,
+    naming the file and what to do, before anything in the run folder is touched."""
+    mdir, model = tmp_path / "m", tmp_path / "model"
+    mdir.mkdir()
+    write_test_manifest(mdir / "pose.parquet", n_rows=8, modalities=(4,), seed=3)
+    shutil.copytree(tiny_dir, model)
+    out = tmp_path / "run"
+    cfg = _cfg(model, data_dir, mdir, out)
+    with pytest.raises(_SimulatedKillError):
+        train(cfg, stop_after=2, log=QUIET)  # checkpoint at step 2, then "killed"
+    saved = json.loads((out / "config.json").read_text())["inputs"]
+    assert saved["manifests"][0]["path"] == str((mdir / "pose.parquet").resolve())
+    state = torch.load(out / "checkpoints" / "step_00000002" / "state.pt", weights_only=False)
+    assert state["inputs"] == saved
+    before = _snapshot(out)
+
+    write_test_manifest(mdir / "pose.parquet", n_rows=8, modalities=(4,), seed=4, overwrite=True)
+    with pytest.raises(GemNavModelError) as err:
+        train(cfg, resume=True, log=QUIET)
+    msg = str(err.value)
+    assert f"{(mdir / 'pose.parquet').resolve()}: manifest changed since the run in {out}" in msg
+    assert "restore them" in msg and "--overwrite" in msg
+    # The checkpoint's own copy guards a run whose config.json lost its fingerprints.
+    cfg_bytes = (out / "config.json").read_bytes()
+    cfg_json = json.loads(cfg_bytes)
+    (out / "config.json").write_text(
+        json.dumps({k: v for k, v in cfg_json.items() if k != "inputs"})
+    )
+    with pytest.raises(
+        GemNavModelError, match=r"manifest changed since the run in .*step_00000002"
+    ):
+        train(cfg, resume=True, log=QUIET)
+    (out / "config.json").write_bytes(cfg_bytes)
+    assert _snapshot(out) == before  # nothing written by the refused resumes
+
+    # Rebuilt from the same inputs and seed, the manifest is byte-identical: accepted again.
+    write_test_manifest(mdir / "pose.parquet", n_rows=8, modalities=(4,), seed=3, overwrite=True)
+    make_tiny(model, seed=1, overwrite=True)  # another base model at the same path
+    with pytest.raises(GemNavModelError, match=rf"{model.resolve()}: base model changed"):
+        train(cfg, resume=True, log=QUIET)
+    assert _snapshot(out) == before
+    make_tiny(model, seed=0, overwrite=True)
+    train(cfg, resume=True, log=QUIET)
+    assert (out / "gemnav.json").is_file()
+
+
+def test_new_run_refuses_a_folder_with_user_files(
+    tiny_dir: Path, data_dir: Path, pose_data: Path, tmp_path: Path, capsys
+) -> None:
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "README.md").write_text("my notes")
+    (out / "metrics.jsonl").write_text('{"mine": 1}\n')
+    (out / "config.json").write_text('{"model_type": "gemma4"}')  # not a gemnav-train config
+    before = _snapshot(out)
+    cfg = _cfg(tiny_dir, data_dir, pose_data, out, steps=1)
+    with pytest.raises(GemNavModelError) as err:
+        train(cfg, log=QUIET)
+    msg = str(err.value)
+    assert f"--out {out} is not empty and is not a gemnav-train run folder" in msg
+    assert "README.md" in msg and "--overwrite" in msg
+    with pytest.raises(GemNavModelError, match="nothing to resume"):
+        train(cfg, resume=True, log=QUIET)
+
+    def argv(folder: Path) -> list[str]:
+        return [
+            *("--model", str(tiny_dir), "--manifest", str(pose_data / "pose.parquet")),
+            *("--frames", str(data_dir / "frames"), "--out", str(folder), "--steps", "1"),
+            *("--num-workers", "0", "--warmup-steps", "0"),
+        ]
+
+    assert train_main(argv(out)) == 2
+    assert "--overwrite to write into it anyway" in capsys.readouterr().err
+    assert _snapshot(out) == before
+    assert train_main([*argv(out), "--overwrite"]) == 0
+    assert (out / "adapter_model.safetensors").is_file() and (out / "gemnav.json").is_file()
+    assert json.loads((out / "config.json").read_text())["steps"] == 1
+    # --overwrite of a run removes its adapter: a replacement killed early never looks done.
+    with pytest.raises(_SimulatedKillError):
+        train(_cfg(tiny_dir, data_dir, pose_data, out, steps=3), overwrite=True, stop_after=1)
+    assert not (out / "adapter_model.safetensors").exists() and not (out / "gemnav.json").exists()
+    # An empty folder needs no --overwrite.
+    (tmp_path / "empty").mkdir()
+    assert train_main(argv(tmp_path / "empty")) == 0
+
+
+def test_torchrun_two_processes_share_the_data(
+    tiny_dir: Path, data_dir: Path, pose_data: Path, tmp_path: Path
+) -> None:
+    """``torchrun --nproc-per-node 2`` (gloo on CPU): one run folder, each rank its own shard."""
+    out, bin_dir = tmp_path / "ddp", Path(sys.executable).parent
+    cmd = [
+        *(str(bin_dir / "torchrun"), "--standalone", "--nproc-per-node", "2"),
+        str(bin_dir / "gemnav-train"),
+        *("--model", str(tiny_dir), "--manifest", str(pose_data / "pose.parquet")),
+        *("--frames", str(data_dir / "frames"), "--out", str(out), "--device", "cpu"),
+        *("--steps", "2", "--warmup-steps", "0", "--lr", "1e-3", "--log-every", "1"),
+        *("--save-every", "0", "--num-workers", "0"),
+    ]
+    t0 = time.perf_counter()
+    res = subprocess.run(
+        cmd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+        check=False,
+    )
+    assert res.returncode == 0, res.stderr[-4000:]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "README.md",
+        "adapter_config.json",
+        "adapter_model.safetensors",
+        "config.json",
+        "gemnav.json",
+        "metrics.jsonl",
+    ]
+    # Rank 0 alone writes: one save, one parameter report.
+    assert res.stderr.count("gemnav-train: wrote adapter") == 1
+    assert res.stderr.count("gemnav-train: trainable parameters") == 1
+    assert _adapter(out) and json.loads((out / "gemnav.json").read_text())["steps"] == 2
+    rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [1, 2]
+    # Rank r trains on every 2nd sample of the seeded order from the r-th on (schedule.shard).
+    ids = pd.read_parquet(pose_data / "pose.parquet")["sample_id"].to_numpy()
+    order = sample_order([len(ids)], [1.0], 2 * 2, seed=0)
+    for step, row in enumerate(rows):
+        want = [[[0, int(ids[order[2 * step + rank, 1]])]] for rank in range(2)]
+        assert row["samples"] == want
+    assert rows[0]["samples"][0] != rows[0]["samples"][1]
+    print(f"torchrun 2 x 2 steps: {time.perf_counter() - t0:.1f} s")
 
 
 def test_warm_start_checks_model_and_token_mapping(
@@ -273,6 +429,13 @@ def test_every_shipped_recipe_resolves() -> None:
         ["scand_d_h{h}_m010.parquet"],
         ["scand_d_h{h}_m111.parquet"],
     ]
+    # The crop-mode ablation: the chain at crop top and center, all else as chain/.
+    for crop in ("top", "center"):
+        for phase in ("seed", "A", "B", "C1", "C2"):
+            got = configmod.read_recipe(root / f"crop_{crop}" / f"{phase}.toml")
+            want = configmod.read_recipe(root / "chain" / f"{phase}.toml")
+            assert want["crop"] == "stretch" and got == {**want, "crop": crop}
+    assert {p.parent.name for p in recipes} >= {"crop_top", "crop_center"}
     mix = configmod.resolve(
         configmod.read_recipe(root / "ablations" / "mix_scand_tw.toml"), {"model": "m", "out": "o"}
     )
