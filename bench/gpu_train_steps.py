@@ -56,7 +56,9 @@ def run(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
         label = "random-init E2B"
     token_map = TokenMap.from_tokenizer(processor.tokenizer)
     if not args.no_ckpt:
-        model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+        model.activation_checkpointing_enable(
+            activation_checkpointing_kwargs={"use_reentrant": False}
+        )
     peft_model = apply_lora(model, LoraSettings())
     n_train = count_trainable(peft_model)
     n_expected = expected_trainable_params(model.config.get_text_config(), LoraSettings().rank)

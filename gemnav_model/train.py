@@ -225,7 +225,9 @@ def train(
         cfg.grad_checkpointing == "auto" and device.type == "cuda"
     )
     if use_ckpt:
-        model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+        model.activation_checkpointing_enable(
+            activation_checkpointing_kwargs={"use_reentrant": False}
+        )
     settings = LoraSettings(rank=cfg.lora_rank, alpha=cfg.lora_alpha, dropout=cfg.lora_dropout)
     torch.manual_seed(cfg.seed)  # LoRA A matrices are drawn here
     peft_model = apply_lora(model, settings)
