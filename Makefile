@@ -72,8 +72,10 @@ frames: $(SCAND_FRAMES)/scand/index.parquet $(TW_FRAMES)/tokenwalker/index.parqu
 
 # --- manifests: one per recipe; rebuilt when the recipe or the frame store changes ------------
 $(MANIFESTS)/scand_%.parquet: recipes/manifests/scand_%.toml $(SCAND_FRAMES)/scand/index.parquet
+	@mkdir -p $(MANIFESTS)
 	$(BIN)/gemnav-data build --recipe $< --frames $(SCAND_FRAMES)/scand --out $@ --overwrite --quiet
 $(MANIFESTS)/tokenwalker_%.parquet: recipes/manifests/tokenwalker_%.toml $(TW_FRAMES)/tokenwalker/index.parquet
+	@mkdir -p $(MANIFESTS)
 	$(BIN)/gemnav-data build --recipe $< --frames $(TW_FRAMES)/tokenwalker --out $@ --overwrite --quiet
 manifests: $(SCAND_OUT) $(TW_OUT)
 	@echo "manifests in $(MANIFESTS)/ (frame stores: $(SCAND_FRAMES)/scand, $(TW_FRAMES)/tokenwalker)"
