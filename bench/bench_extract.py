@@ -27,6 +27,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -91,41 +92,40 @@ def generate(bag: Path, size_mb: float) -> dict[str, float]:
     return {"frames": n_img, "seconds": time.perf_counter() - t0}
 
 
-def stage_floor(bag: Path, out: Path) -> int:
+def _jpeg_payloads(bag: Path) -> Iterator[memoryview]:
+    """Each CompressedImage payload of the bag, through rosbags' plain reader."""
     from rosbags.rosbag1 import Reader
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS1_NOETIC)
-    out.mkdir(parents=True)
-    n = 0
     with Reader(bag) as reader:
         conns = [c for c in reader.connections if c.topic == "/image_raw/compressed"]
         for c, _t, raw in reader.messages(connections=conns):
-            msg = store.deserialize_ros1(raw, c.msgtype)
-            (out / f"{n:08d}.jpg").write_bytes(msg.data)  # type: ignore[attr-defined]
-            n += 1
+            yield store.deserialize_ros1(raw, c.msgtype).data  # type: ignore[attr-defined]
+
+
+def stage_floor(bag: Path, out: Path) -> int:
+    """The I/O floor: each JPEG payload written to its own file, nothing else."""
+    out.mkdir(parents=True)
+    n = 0
+    for n, data in enumerate(_jpeg_payloads(bag), start=1):
+        (out / f"{n:08d}.jpg").write_bytes(data)
     return n
 
 
 def stage_decode(bag: Path, out: Path) -> int:
+    """visualnav-transformer's process_bags.py: decode, 4:3 centre crop, 160x120, re-encode."""
     from PIL import Image
-    from rosbags.rosbag1 import Reader
-    from rosbags.typesys import Stores, get_typestore
 
-    store = get_typestore(Stores.ROS1_NOETIC)
     out.mkdir(parents=True)
     n = 0
-    with Reader(bag) as reader:
-        conns = [c for c in reader.connections if c.topic == "/image_raw/compressed"]
-        for c, _t, raw in reader.messages(connections=conns):
-            msg = store.deserialize_ros1(raw, c.msgtype)
-            src = Image.open(io.BytesIO(msg.data.tobytes()))  # type: ignore[attr-defined]
-            w, h = src.size  # centre crop to 4:3, then 160x120, as process_bags.py does
-            cw = min(w, h * 4 // 3)
-            ch = cw * 3 // 4
-            left, top = (w - cw) // 2, (h - ch) // 2
-            src.crop((left, top, left + cw, top + ch)).resize((160, 120)).save(out / f"{n}.jpg")
-            n += 1
+    for n, data in enumerate(_jpeg_payloads(bag), start=1):
+        src = Image.open(io.BytesIO(bytes(data)))
+        w, h = src.size
+        cw = min(w, h * 4 // 3)
+        ch = cw * 3 // 4
+        left, top = (w - cw) // 2, (h - ch) // 2
+        src.crop((left, top, left + cw, top + ch)).resize((160, 120)).save(out / f"{n}.jpg")
     return n
 
 

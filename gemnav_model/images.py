@@ -115,13 +115,17 @@ def load_view(
     _check_crop(crop)
     _check_size(size)
     path = Path(path)
+    return decode_view(read_image_file(path), crop=crop, flip=flip, size=size, source=path)
+
+
+def read_image_file(path: Path, context: str = "") -> bytes:
+    """The bytes of an image file; a missing or unreadable one raises, naming the file."""
     try:
-        data = path.read_bytes()
+        return path.read_bytes()
     except OSError as exc:
         raise GemNavModelError(
-            f"{path}: cannot read image file ({exc.strerror or exc}); check the frame store path"
+            f"{context}{path}: cannot read image file ({exc.strerror or exc}); check the path"
         ) from exc
-    return decode_view(data, crop=crop, flip=flip, size=size, source=path)
 
 
 def decode_view(

@@ -28,7 +28,7 @@ import numpy as np
 
 from gemnav_data.manifest import MODALITY_EGO, MODALITY_EGO_POSE, MODALITY_POSE
 from gemnav_model.errors import GemNavModelError
-from gemnav_model.images import decode_view, jpeg_size, prepare_view
+from gemnav_model.images import decode_view, jpeg_size, prepare_view, read_image_file
 from gemnav_model.tokens import BOUND_M
 
 MIN_SIDE_PX = 16
@@ -60,12 +60,7 @@ def as_frame(name: str, image: Any) -> Frame:
     source = f"Policy.step: {name}"
     if isinstance(image, str | Path):
         path = Path(image)
-        try:
-            data = path.read_bytes()
-        except OSError as exc:
-            raise GemNavModelError(
-                f"Policy.step: {name}: cannot read image file {path} ({exc.strerror or exc})"
-            ) from exc
+        data = read_image_file(path, context=f"Policy.step: {name}: ")
         source = f"Policy.step: {name} ({path})"
     elif isinstance(image, bytes | bytearray | memoryview):
         data = bytes(image)
