@@ -576,9 +576,7 @@ def write_index(corpus_dir: Path) -> int:
 def _write_bytes_if_changed(data: bytes, path: Path) -> None:
     if path.is_file() and path.read_bytes() == data:
         return
-    tmp = path.with_name(f"{fs.TMP_PREFIX}{path.name}.{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    fs.write_atomic(path, lambda tmp: tmp.write_bytes(data))
 
 
 def format_report(rows: list[dict[str, Any]]) -> str:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -19,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from gemnav_data.errors import GemNavDataError
+from gemnav_data.framestore import write_atomic
 from gemnav_data.manifest import MODALITIES, MODALITY_NAMES, TARGETS, read_manifest
 
 SPLITS = ("train", "val")
@@ -159,12 +159,7 @@ def run(args: argparse.Namespace) -> int:
         df, _ = read_manifest(args.manifest)
         fig = manifest_figure(df, frames=args.frames, n_cards=args.cards, seed=args.seed,
                               title=Path(args.manifest).name)
-        tmp = out.with_name(f".tmp-{out.name}.{os.getpid()}.png")
-        try:
-            fig.savefig(tmp, dpi=110)
-            os.replace(tmp, out)
-        finally:
-            tmp.unlink(missing_ok=True)
+        write_atomic(out, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
         if not args.json:
             print(f"\nwrote {out}")
     return 0

@@ -8,7 +8,6 @@ config, the frame store fingerprint and per-stage counts.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +16,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from gemnav_data.errors import GemNavDataError
+from gemnav_data.framestore import write_atomic
 
 SCHEMA_VERSION = 1
 META_KEY = b"gemnav"
@@ -75,19 +75,15 @@ def write_manifest(table: pa.Table, meta: dict[str, Any], path: str | Path,
     meta = {"schema_version": SCHEMA_VERSION, **meta}
     blob = json.dumps(meta, sort_keys=True, separators=(",", ":"), default=str).encode()
     table = table.replace_schema_metadata({META_KEY: blob})
-    tmp = path.with_name(f".tmp-{path.name}.{os.getpid()}")
+    # Dictionary-encode the string columns only: float columns (waypoints) gain nothing
+    # from a dictionary and it costs a third of the write time.
+    strings = [f.name for f in MANIFEST_SCHEMA if f.type == pa.string()]
     try:
-        # Dictionary-encode the string columns only: float columns (waypoints) gain nothing
-        # from a dictionary and it costs a third of the write time.
-        strings = [f.name for f in MANIFEST_SCHEMA if f.type == pa.string()]
-        pq.write_table(table, tmp, compression="zstd", write_statistics=True,
-                       use_dictionary=strings)
-        os.replace(tmp, path)
+        write_atomic(path, lambda tmp: pq.write_table(table, tmp, compression="zstd",
+                                                      write_statistics=True,
+                                                      use_dictionary=strings))
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         raise GemNavDataError(f"{path}: cannot write ({exc.strerror}); check the path") from exc
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

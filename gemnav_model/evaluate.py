@@ -38,6 +38,7 @@ import pyarrow.parquet as pq
 import torch
 
 from gemnav_data.errors import GemNavDataError
+from gemnav_data.framestore import write_atomic
 from gemnav_data.manifest import MODALITY_NAMES, N_WAYPOINTS
 from gemnav_data.sampling import history_indices
 from gemnav_model.dataset import ManifestDataset
@@ -250,17 +251,8 @@ def plot_cards(res: SetResult, path: Path, decode: str) -> None:
         fontsize=9,
     )
     fig.tight_layout()
-    _atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
-
-
-def _atomic(path: Path, write: Any) -> None:
-    tmp = path.with_name(f".tmp-{path.name}.{os.getpid()}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 # --- command line ----------------------------------------------------------------------------
@@ -398,12 +390,13 @@ def run(args: argparse.Namespace) -> int:
         f"history window h={policy.history} (trained h={policy.trained_history}), "
         f"crop {policy.crop}\n\n"
     )
-    _atomic(
+    write_atomic(
         args.out / METRICS_JSON, lambda tmp: tmp.write_text(json.dumps(metrics, indent=1) + "\n")
     )
-    _atomic(args.out / METRICS_MD, lambda tmp: tmp.write_text(title + markdown_table(table_in)))
+    markdown = title + markdown_table(table_in)
+    write_atomic(args.out / METRICS_MD, lambda tmp: tmp.write_text(markdown))
     table = prediction_table(results, modes, policy)
-    _atomic(args.out / PREDICTIONS, lambda tmp: pq.write_table(table, tmp))
+    write_atomic(args.out / PREDICTIONS, lambda tmp: pq.write_table(table, tmp))
     if args.plot:
         for res in results:
             plot_cards(res, args.out / f"predictions_{res.name}.png", modes[0])
