@@ -31,6 +31,7 @@ from gemnav_data.manifest import (
     TARGETS,
     read_manifest,
 )
+from gemnav_data.sampling import history_indices
 from gemnav_model.errors import GemNavModelError
 from gemnav_model.images import CROP_MODES, load_view
 from gemnav_model.prompt import PromptInputs, encode, has_goal_image
@@ -128,6 +129,14 @@ class ManifestDataset(Dataset):
         if problems:
             raise GemNavModelError(f"{src}: " + "; ".join(problems))
         self.history = depths[0]
+
+    def use_history_window(self, h: int) -> None:
+        """Re-derive every row's history for an ``h``-frame window (``t - k*delta``, clamped at
+        0), e.g. to run an h = 2 adapter with single-frame input; the new frames are checked."""
+        stride = int(self.meta.get("config", {}).get("history_stride", 1) or 1)
+        self.hist = [np.asarray(r, np.int64) for r in history_indices(self.t, h, stride)]
+        self.history = h
+        self.check_frames()
 
     def check_frames(self) -> None:
         """Every (trajectory, frame) the rows use must exist; one listing per folder."""

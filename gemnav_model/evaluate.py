@@ -40,7 +40,6 @@ import torch
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.framestore import write_atomic
 from gemnav_data.manifest import MODALITY_NAMES, N_WAYPOINTS
-from gemnav_data.sampling import history_indices
 from gemnav_model.dataset import ManifestDataset
 from gemnav_model.errors import GemNavModelError
 from gemnav_model.generation import DECODE_MODES, Prediction
@@ -105,15 +104,6 @@ def select_rows(
     return rows, what
 
 
-def override_history(ds: ManifestDataset, h: int) -> None:
-    """Re-derive every row's history for an ``h``-frame window (``t - k*delta``, clamped at 0)."""
-    stride = int(ds.meta.get("config", {}).get("history_stride", 1) or 1)
-    hist = history_indices(ds.t.astype(np.int64), h, stride)
-    # ManifestDataset keeps the rows' history as a list of index arrays; this replaces it.
-    ds.hist = [np.asarray(r, np.int64) for r in hist]
-    ds.history = h
-
-
 def run_set(
     policy: Policy,
     es: EvalSet,
@@ -144,7 +134,7 @@ def run_set(
                 "(history indices recomputed)",
                 file=sys.stderr,
             )
-        override_history(ds, history)
+        ds.use_history_window(history)
     from tqdm import tqdm
 
     preds = [

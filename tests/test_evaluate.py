@@ -18,7 +18,7 @@ from model_fixtures import data_dir, tiny_dir, write_frame_store, write_test_man
 
 from gemnav_data.manifest import read_manifest
 from gemnav_model.dataset import ManifestDataset
-from gemnav_model.evaluate import SetResult, main, override_history, set_metrics
+from gemnav_model.evaluate import SetResult, main, set_metrics
 from gemnav_model.generation import Prediction
 from gemnav_model.images import decode_view, prepare_view
 from gemnav_model.policy import Policy
@@ -244,7 +244,7 @@ def test_unmatched_history_window(
         TokenMap.from_tokenizer(proc.tokenizer),
         split=None,
     )
-    override_history(ds, 2)
+    ds.use_history_window(2)
     for t, hist in zip(ds.t, ds.hist, strict=True):
         assert hist.tolist() == [max(int(t) - 2, 0), max(int(t) - 1, 0)]
     assert len(ds.prompt_inputs(0).history_views) == 2
