@@ -179,9 +179,6 @@ def jpeg_size(data: bytes, source: str | Path = "JPEG bytes") -> tuple[int, int]
     return info.width, info.height
 
 
-_jpeg_size = jpeg_size  # the name the tests of the reduced decode use
-
-
 def _reduction(box: tuple[int, int, int, int], size: int) -> tuple[int, int]:
     """Largest decode reduction (factor, cv2 flag) keeping the crop box >= size on both axes."""
     side = min(box[2] - box[0], box[3] - box[1])

@@ -12,9 +12,9 @@ from gemnav_model.errors import GemNavModelError
 from gemnav_model.images import (
     CROP_MODES,
     CropMode,
-    _jpeg_size,
     _reduction,
     crop_box,
+    jpeg_size,
     load_view,
     prepare_view,
 )
@@ -127,9 +127,9 @@ def test_reduction_factor(width: int, height: int, crop: CropMode, factor: int) 
 def test_header_size_matches_decode(tmp_path: Path) -> None:
     img = _scene_bgr(333, 187, seed=1)
     path = _write_jpeg(tmp_path / "a.jpg", img)
-    assert _jpeg_size(path.read_bytes(), path) == (333, 187)
+    assert jpeg_size(path.read_bytes(), path) == (333, 187)
     ok, progressive = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])
-    assert ok and _jpeg_size(progressive.tobytes(), path) == (333, 187)
+    assert ok and jpeg_size(progressive.tobytes(), path) == (333, 187)
 
 
 # 512x288 at size 64: stretch and center decode at 1/4, top at 1/2. Width 500 puts the centre
