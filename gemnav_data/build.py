@@ -3,11 +3,12 @@
     gemnav-data build --frames FRAMES/scand --recipe recipes/manifests/scand_d_h0_m111.toml \\
         --out manifests/scand_d_h0_m111.parquet
 
-Stages (each counted in the manifest metadata): candidates on a stride grid -> stop/trajectory
-draw -> goals (distance or frame sampler; stop rule) -> filters -> splits by source_group ->
-modality mix -> cross-trajectory negatives -> flip twins -> eval subset -> sort and number.
-Every random draw comes from a generator seeded by ``(seed, stage)``, so changing one stage's
-settings leaves the other stages' draws alone, and the same inputs and seed give the same bytes.
+Stages (each counted in the manifest metadata): splits by source_group (splits.py) ->
+candidates on a stride grid, each with a trajectory and a stop outcome, stop rows chosen per
+split after the filters (selection.py) -> modality mix -> cross-trajectory negatives -> flip
+twins -> eval subset -> sort and number. Every random draw comes from a generator seeded by
+``(seed, stage)``, so changing one stage's settings leaves the other stages' draws alone, and
+the same inputs and seed give the same bytes. The split never depends on ``seed``.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from gemnav_data import augment, filters, sampling, splits
+from gemnav_data import augment, sampling, selection, splits
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.framestore import POSES_FILE, FrameStore, open_store
 from gemnav_data.manifest import (
@@ -43,10 +44,12 @@ SAMPLERS = ("distance", "frame")
 Rows = dict[str, np.ndarray]
 T_TRAJ, T_REACHED, T_UNREACHABLE = (TARGETS.index(k) for k in
                                     (TARGET_TRAJECTORY, TARGET_REACHED, TARGET_UNREACHABLE))
-# Stage ids of the seeded generators (never renumber: it would change every manifest).
-# Each stage draws from its own generator, seeded by (seed, stage): validate recomputes the
-# modality draw from these, and a change to one stage never moves another's draws.
-RNG_KIND, RNG_GOAL, RNG_STOP, RNG_MODALITY, RNG_NEG, RNG_EVAL = range(6)
+# Each stage draws from its own generator, seeded by (seed, stage) (selection.RNG_*): validate
+# recomputes the modality draw from these, and a change to one stage never moves another's.
+RNG_MODALITY, RNG_NEG, RNG_EVAL = selection.RNG_MODALITY, selection.RNG_NEG, selection.RNG_EVAL
+stage_rng = selection.stage_rng
+# build warns when a trajectory's mean frame rate differs from rate_hz by more than this share.
+RATE_MISMATCH = 0.05
 
 
 # Goal coordinates are tokenized in value bins on [-15, 15] m (paper, Eq. 1): a goal further
@@ -63,23 +66,31 @@ class BuildConfig:
     sampler: str = "distance"        # distance (deployed) | frame (legacy ablation)
     d_min_m: float = 0.5             # distance sampler: d ~ U[d_min_m, d_max_m)
     d_max_m: float = 14.0
-    max_redraws: int = 10            # redraws of d when the trajectory ends first, then drop
+    # No frame beyond d before the trajectory ends: drop the row (the paper's literal reading),
+    # redraw d (up to max_redraws times, then drop) or truncate d to the trajectory's reach.
+    far_goal: str = "drop"
+    max_redraws: int = 10            # far_goal = redraw: redraws of d before the row is dropped
     sigma_frames: int = 0            # waypoint spacing (0 = the profile's sigma_frames)
+    rate_hz: float = 0.0             # frame rate waypoint times use (0 = the profile's rate_hz)
     history: int = 0                 # h past frames per row
     history_stride: int = 1          # delta between past frames
     mix: tuple[float, float, float] = (1.0, 1.0, 1.0)   # weights of pose, ego+pose, ego
-    seed: int = 0
+    seed: int = 0                    # sampling seed (never moves the split)
+    split_seed: int = 0              # the split's seed (hash rule; see splits.py)
     val_frac: float = 0.1
+    val_groups: str = ""             # val list file (`gemnav-data split`); "" = the hash rule
     val_only: bool | None = None     # None = the profile's val_only
     flip: bool = True
     neg_frac: float = 0.1            # share of image-bearing rows turned into negatives
-    # Share of candidates made stop rows. 0.1: the paper's SCAND eval subset held 50 stop rows
-    # in 500 (10%); a tenth keeps the stop token well represented without crowding out plans.
+    # Share of stop rows among each split's rows, after every filter. 0.1: the paper's SCAND
+    # eval subset held 50 stop rows in 500 (10%).
     stop_frac: float = 0.1
-    stride: int = 1                  # candidate current frames every `stride` frames
-    goal_radius_m: float = 0.5       # stop rows: goal within this radius of p_t
+    stride: int = 0                  # candidate current frames every `stride` (0 = sigma)
+    goal_radius_m: float = 0.5       # stop rows: goal within; trajectory rows: goal beyond
     behind_x_m: float = -0.3         # drop goals with body x below this
     rotation_max_deg: float = 30.0   # drop stop rows turning more than this
+    standing_max_m: float = 0.2      # a trajectory row whose waypoints stay within: standing
+    standing_keep: float = 1.0       # share of standing trajectory rows kept (1 = the paper)
     eval_size: int = 500             # rows in the val split's eval subset
 
     def validate(self) -> list[str]:
@@ -87,27 +98,37 @@ class BuildConfig:
         p: list[str] = []
         if self.sampler not in SAMPLERS:
             p.append(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+        if self.far_goal not in sampling.FAR_GOAL:
+            p.append(f"far_goal must be one of {sampling.FAR_GOAL}, got {self.far_goal!r}")
         if not 0 < self.d_min_m < self.d_max_m:
             p.append(f"need 0 < d_min_m < d_max_m, got {self.d_min_m!r}, {self.d_max_m!r}")
         elif self.d_max_m > GOAL_RANGE_M:
             p.append(f"d_max_m {self.d_max_m!r} exceeds {GOAL_RANGE_M} m, the value-bin range "
                      "goal coordinates are tokenized in (they would be clamped); lower --d-max")
-        for name in ("val_frac", "neg_frac", "stop_frac"):
+        for name in ("val_frac", "neg_frac", "stop_frac", "standing_keep"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
                 p.append(f"{name} must be in [0, 1], got {v!r}")
+        if self.stop_frac >= 1.0:
+            p.append("stop_frac must be below 1 (some rows must be trajectory rows)")
         if len(self.mix) != 3 or any(not isinstance(w, int | float) or w < 0 for w in self.mix):
             p.append("mix must be three non-negative weights (pose, ego+pose, ego), "
                      f"got {self.mix!r}")
         elif sum(self.mix) <= 0:
             p.append(f"mix {self.mix!r} is all zero; give at least one modality a weight")
         for name, low in (("max_redraws", 0), ("sigma_frames", 0), ("history", 0),
-                          ("history_stride", 1), ("stride", 1), ("eval_size", 0), ("seed", 0)):
+                          ("history_stride", 1), ("stride", 0), ("eval_size", 0), ("seed", 0),
+                          ("split_seed", 0)):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= low):
                 p.append(f"{name} must be an integer >= {low}, got {v!r}")
-        if not self.goal_radius_m > 0:
-            p.append(f"goal_radius_m must be > 0, got {self.goal_radius_m!r}")
+        for name in ("goal_radius_m", "standing_max_m"):
+            if not getattr(self, name) > 0:
+                p.append(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not self.rate_hz >= 0:
+            p.append(f"rate_hz must be >= 0 (0 = the profile's), got {self.rate_hz!r}")
+        if not isinstance(self.val_groups, str):
+            p.append(f"val_groups must be a file path (string), got {self.val_groups!r}")
         if not 0 <= self.rotation_max_deg <= 180:
             p.append(f"rotation_max_deg must be in [0, 180], got {self.rotation_max_deg!r}")
         return p
@@ -141,9 +162,10 @@ def resolve_config(cfg: BuildConfig, store: FrameStore) -> BuildConfig:
     if problems:
         raise GemNavDataError("invalid build config:\n  - " + "\n  - ".join(problems))
     profile = load_profile(cfg.profile or store.corpus)
+    sigma = cfg.sigma_frames or profile.sigma_frames
     return replace(
-        cfg, corpus=store.corpus, profile=cfg.profile or profile.name,
-        sigma_frames=cfg.sigma_frames or profile.sigma_frames,
+        cfg, corpus=store.corpus, profile=cfg.profile or profile.name, sigma_frames=sigma,
+        rate_hz=cfg.rate_hz or float(profile.rate_hz), stride=cfg.stride or sigma,
         val_only=profile.val_only if cfg.val_only is None else cfg.val_only,
     )
 
@@ -151,11 +173,11 @@ def resolve_config(cfg: BuildConfig, store: FrameStore) -> BuildConfig:
 def load_poses(store: FrameStore) -> sampling.Poses:
     """Read x, y, yaw of every trajectory (sorted by traj_id) into flat arrays."""
     index = store.index.sort_values("traj_id")
-    xs, ys, yaws = [], [], []
+    xs, ys, yaws, stamps = [], [], [], []
     for traj_id in index["traj_id"]:
         path = store.root / traj_id / POSES_FILE
         try:
-            tab = pq.read_table(path, columns=["frame", "x_m", "y_m", "yaw_rad"])
+            tab = pq.read_table(path, columns=["frame", "stamp_ns", "x_m", "y_m", "yaw_rad"])
         except Exception as exc:
             raise GemNavDataError(f"{path}: unreadable ({exc}); rerun extract with --overwrite") \
                 from exc
@@ -165,57 +187,11 @@ def load_poses(store: FrameStore) -> sampling.Poses:
         xs.append(tab.column("x_m").to_numpy())
         ys.append(tab.column("y_m").to_numpy())
         yaws.append(tab.column("yaw_rad").to_numpy())
+        stamps.append(tab.column("stamp_ns").to_numpy())
+    topic = index["image_topic"] if "image_topic" in index.columns else [""] * len(index)
+    kinds = [f"{r}|{tp}" for r, tp in zip(index["robot"], topic, strict=True)]
     return sampling.make_poses(list(index["traj_id"]), [str(g) for g in index["source_group"]],
-                               xs, ys, yaws)
-
-
-def stage_rng(seed: int, stage: int) -> np.random.Generator:
-    """The generator of one build stage (RNG_*)."""
-    return np.random.default_rng([seed, stage])
-
-
-def sample_rows(poses: sampling.Poses, cfg: BuildConfig) -> tuple[Rows, dict[str, Any]]:
-    """Rows before flip twins, as column arrays, and the per-stage counts."""
-    sigma = cfg.sigma_frames
-    traj, t = sampling.candidate_frames(poses, cfg.stride)
-    counts: dict[str, Any] = {"trajectories": len(poses.traj_ids), "frames": int(poses.x_m.size),
-                              "candidates": int(t.size)}
-    is_stop = stage_rng(cfg.seed, RNG_KIND).random(t.size) < cfg.stop_frac
-    full = sampling.has_waypoints(poses, traj, t, sigma)
-    counts["dropped_short_horizon"] = int((~is_stop & ~full).sum())
-    keep = is_stop | full
-    traj, t, is_stop = traj[keep], t[keep], is_stop[keep]
-
-    goal_t = np.empty(t.size, dtype=np.int64)
-    run = np.flatnonzero(~is_stop)
-    goal_rng = stage_rng(cfg.seed, RNG_GOAL)
-    if cfg.sampler == "distance":
-        g, redraws = sampling.distance_goals(poses, traj[run], t[run], cfg.d_min_m, cfg.d_max_m,
-                                             cfg.max_redraws, goal_rng)
-    else:
-        g, redraws = sampling.frame_goals(t[run], sigma, goal_rng), 0
-    goal_t[run] = g
-    stops = np.flatnonzero(is_stop)
-    goal_t[stops] = sampling.stop_goals(poses, traj[stops], t[stops], cfg.goal_radius_m,
-                                        stage_rng(cfg.seed, RNG_STOP))
-    counts["redraws"] = redraws
-    counts["dropped_redraw_exhausted"] = int((goal_t < 0).sum())
-    ok = goal_t >= 0
-    traj, t, is_stop, goal_t = traj[ok], t[ok], is_stop[ok], goal_t[ok]
-
-    xy, dist, dyaw = sampling.goal_geometry(poses, traj, t, traj, goal_t)
-    fr = filters.apply_filters(xy, is_stop, dyaw, cfg.behind_x_m,
-                               float(np.deg2rad(cfg.rotation_max_deg)))
-    counts["dropped_behind"], counts["dropped_rotation"] = fr.dropped_behind, fr.dropped_rotation
-    k = fr.keep
-    rows: Rows = {"traj": traj[k], "t": t[k], "goal_t": goal_t[k], "xy": xy[k], "dist": dist[k],
-            "dyaw": dyaw[k], "target": np.where(is_stop[k], T_REACHED, T_TRAJ).astype(np.int8)}
-    rows["wp"] = sampling.waypoints_body(poses, rows["traj"], rows["t"], sigma)
-    with_rows = np.bincount(rows["traj"], minlength=len(poses.traj_ids))
-    empty = [poses.traj_ids[i] for i in np.flatnonzero(with_rows == 0)]
-    counts["trajectories_without_samples"] = len(empty)
-    counts["_empty_examples"] = empty[:5]
-    return rows, counts
+                               xs, ys, yaws, stamps, kinds)
 
 
 def _interleave(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -225,14 +201,37 @@ def _interleave(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def augment_rows(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildConfig,
-                 counts: dict[str, Any]) -> dict[str, np.ndarray]:
-    """Splits, modalities, negatives, flip twins, eval subset; rows sorted and numbered."""
-    split_of = splits.assign_groups(list(poses.groups), cfg.seed, cfg.val_frac,
-                                    bool(cfg.val_only))
+def assign_splits(poses: sampling.Poses, store: FrameStore,
+                  cfg: BuildConfig) -> tuple[np.ndarray, dict[str, Any], list[str]]:
+    """Split code per trajectory, the metadata ``split`` block and the warnings to print."""
+    val_list = (splits.read_val_list(cfg.val_groups, poses.groups) if cfg.val_groups else None)
+    split_of = splits.assign_groups(poses.groups, cfg.split_seed, cfg.val_frac,
+                                    bool(cfg.val_only), val_list)
     traj_split = np.array([split_of[g] for g in poses.groups], dtype=np.int8)
+    robot_of = {str(g): str(r) for g, r in zip(store.index["source_group"],
+                                               store.index["robot"], strict=True)}
+    val = sorted(g for g, c in split_of.items() if c == splits.VAL)
+    rule = "val_only" if cfg.val_only else ("list" if val_list is not None else "hash")
+    block = {"rule": rule, "split_seed": cfg.split_seed, "val_frac": cfg.val_frac,
+             "val_groups": val, "train_groups": sorted(set(split_of) - set(val)),
+             "fingerprint": splits.split_fingerprint(val),
+             "val_robots": sorted({robot_of.get(g, "") for g in val})}
+    problems = splits.split_warnings(split_of, robot_of, bool(cfg.val_only))
+    warnings = []
+    if problems:
+        warnings.append(
+            f"split (rule {rule}, split_seed {cfg.split_seed}): {'; '.join(problems)}; pin a "
+            "stratified split with `gemnav-data split --frames FRAMES --val-frac X --out "
+            "val.txt` and build with --val-groups val.txt")
+    return traj_split, block, warnings
+
+
+def augment_rows(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildConfig,
+                 counts: dict[str, Any], traj_split: np.ndarray) -> dict[str, np.ndarray]:
+    """Modalities, negatives, flip twins, eval subset; rows sorted and numbered."""
     n = rows["t"].size
     rows["modality"] = augment.assign_modalities(n, cfg.mix, stage_rng(cfg.seed, RNG_MODALITY))
+    rows["pos_goal_t"] = rows["goal_t"]
     neg = augment.cross_trajectory_negatives(poses, rows["traj"], rows["goal_t"],
                                              rows["modality"], rows["target"] == T_TRAJ,
                                              traj_split, cfg.neg_frac,
@@ -240,8 +239,10 @@ def augment_rows(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildC
     rows["goal_traj"], rows["goal_t"] = neg.goal_traj, neg.goal_t
     rows["target"] = np.where(neg.is_negative, T_UNREACHABLE, rows["target"]).astype(np.int8)
     counts["negatives_impossible"] = neg.impossible
+    counts["negatives_fallback"] = neg.fallback
     counts["_negatives_impossible_splits"] = [splits.SPLITS[s] for s in neg.impossible_splits]
     rows["flip"] = np.zeros(n, dtype=bool)
+    rows["pair"] = np.arange(n, dtype=np.int64)
     # Rows sorted by (traj_id, t), each flip twin right after its original. (traj, t) is unique
     # before flipping, so sorting the originals and interleaving the twins gives that order
     # without sorting and gathering twice as many rows.
@@ -254,14 +255,16 @@ def augment_rows(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildC
         mirrored["flip"] = np.ones(n, dtype=bool)
         rows = {k: _interleave(v, mirrored.get(k, v)) for k, v in rows.items()}
     rows["split"] = traj_split[rows["traj"]]
-    rows["eval"] = splits.eval_subset(rows["modality"], rows["target"],
-                                      rows["split"] == splits.VAL, cfg.eval_size,
-                                      stage_rng(cfg.seed, RNG_EVAL))
+    _, kind_of_traj = np.unique(np.asarray(poses.kinds, dtype=object), return_inverse=True)
+    rows["eval"] = splits.eval_subset(rows["pair"], rows["modality"], kind_of_traj[rows["traj"]],
+                                      rows["target"], rows["split"] == splits.VAL,
+                                      cfg.eval_size, stage_rng(cfg.seed, RNG_EVAL))
     counts["flips"] = int(rows["flip"].sum())
     counts["rows"] = int(rows["t"].size)
     counts["stop_rows"] = int((rows["target"] == T_REACHED).sum())
     counts["negatives"] = int((rows["target"] == T_UNREACHABLE).sum())
-    counts["source_groups"] = {s: sorted(g for g, c in split_of.items() if c == i)
+    counts["source_groups"] = {s: sorted({g for g, c in zip(poses.groups, traj_split,
+                                                            strict=True) if c == i})
                                for i, s in enumerate(splits.SPLITS)}
     per: dict[str, Any] = {}
     for i, s in enumerate(splits.SPLITS):
@@ -270,7 +273,9 @@ def augment_rows(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildC
                   **{MODALITY_NAMES[k]: int((m & (rows["modality"] == k)).sum())
                      for k in MODALITY_NAMES},
                   **{name: int((m & (rows["target"] == j)).sum())
-                     for j, name in enumerate(TARGETS)}}
+                     for j, name in enumerate(TARGETS)},
+                  "standing_trajectory_rows": int((m & rows["standing"]
+                                                   & (rows["target"] == T_TRAJ)).sum())}
     counts["per_split"] = per
     return rows
 
@@ -298,6 +303,7 @@ def to_table(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildConfi
                                             pa.array(hist, pa.int32())),
         "goal_traj_id": _strings(rows["goal_traj"], poses.traj_ids),
         "goal_t": pa.array(rows["goal_t"].astype(np.int32)),
+        "pos_goal_t": pa.array(rows["pos_goal_t"].astype(np.int32)),
         "modality": pa.array(rows["modality"].astype(np.int8)),
         "target": _strings(rows["target"], TARGETS),
         "waypoints": pa.FixedSizeListArray.from_arrays(wp_values, 2 * N_WAYPOINTS,
@@ -313,22 +319,53 @@ def to_table(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildConfi
     return pa.table(cols)
 
 
+def timing(poses: sampling.Poses, cfg: BuildConfig) -> dict[str, Any]:
+    """Frame timing facts for the metadata: rate, sigma and history stride in seconds, and the
+    trajectories whose mean frame rate differs from rate_hz by more than RATE_MISMATCH."""
+    rates = sampling.mean_rate_hz(poses)
+    off = np.abs(rates / cfg.rate_hz - 1.0) > RATE_MISMATCH
+    gaps = np.diff(poses.stamp_ns) / 1e9
+    same = np.ones(gaps.size, dtype=bool)
+    same[poses.starts[1:] - 1] = False                   # steps between trajectories
+    d = cfg.history_stride
+    hist = (poses.stamp_ns[d:] - poses.stamp_ns[:-d]) / 1e9 if poses.x_m.size > d else gaps[:0]
+    within = np.ones(hist.size, dtype=bool)
+    for s in poses.starts[1:]:                           # pairs that straddle two trajectories
+        within[max(s - d, 0):s] = False
+    return {
+        "rate_hz": cfg.rate_hz, "sigma_frames": cfg.sigma_frames,
+        "sigma_s": cfg.sigma_frames / cfg.rate_hz, "waypoint_times": "exact (interpolated)",
+        "history_stride_frames": d, "history_stride_s": d / cfg.rate_hz,
+        "history_stride_s_median": float(np.median(hist[within])) if within.any() else None,
+        "frame_gap_s_median": float(np.median(gaps[same])) if same.any() else None,
+        "rate_mismatch_trajectories": int(np.count_nonzero(off)),
+        "_rate_mismatch_examples": [f"{poses.traj_ids[i]} ({rates[i]:.2f} Hz)"
+                                    for i in np.flatnonzero(off)[:3]],
+    }
+
+
 def build(store: FrameStore, cfg: BuildConfig) -> tuple[pa.Table, dict[str, Any]]:
     """Resolved config in, manifest table and its metadata out (no file written)."""
     poses = load_poses(store)
-    rows, counts = sample_rows(poses, cfg)
+    traj_split, split_block, split_warnings = assign_splits(poses, store, cfg)
+    rows, counts = selection.sample_rows(poses, cfg, traj_split)
     if rows["t"].size == 0:
         raise GemNavDataError(
             f"{store.root}: no samples: {counts['trajectories']} trajectories, "
             f"{counts['candidates']} candidates, {counts['dropped_short_horizon']} too close to "
             f"their trajectory's end for 8 waypoints at sigma={cfg.sigma_frames}, "
-            f"{counts['dropped_redraw_exhausted']} with no goal after redraws, "
-            f"{counts['dropped_behind']} behind, {counts['dropped_rotation']} rotation; "
+            f"{counts.get('dropped_far_goal', 0)} with no frame beyond d, "
+            f"{counts['dropped_behind']} behind; "
             "record longer trajectories or lower --sigma / --d-max"
         )
-    rows = augment_rows(poses, rows, cfg, counts)
+    rows = augment_rows(poses, rows, cfg, counts, traj_split)
+    time_facts = timing(poses, cfg)
+    counts["_split_warnings"] = split_warnings
+    counts["_timing"] = time_facts
     meta = {"config": asdict(cfg), "frame_store": {"corpus": store.corpus,
                                                    "fingerprint": store.fingerprint()},
+            "split": split_block,
+            "timing": {k: v for k, v in time_facts.items() if not k.startswith("_")},
             "counts": {k: v for k, v in counts.items() if not k.startswith("_")}}
     return to_table(poses, rows, cfg), {"meta": meta, "notes": counts}
 
@@ -344,18 +381,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     flag("--sampler", choices=SAMPLERS, help="goal sampler (default distance)")
     flag("--d-min", dest="d_min_m", type=float, help="distance sampler minimum d (m)")
     flag("--d-max", dest="d_max_m", type=float, help="distance sampler maximum d (m)")
-    flag("--max-redraws", type=int, help="redraws of d before a row is dropped")
+    flag("--far-goal", choices=sampling.FAR_GOAL,
+         help="no frame beyond d: drop the row (default), redraw d, or truncate d")
+    flag("--max-redraws", type=int, help="far_goal redraw: redraws of d before a drop")
     flag("--sigma", dest="sigma_frames", type=int, help="waypoint spacing in frames")
     flag("--history", type=int, help="past frames per row (h)")
     flag("--history-stride", type=int, help="frames between past frames (delta)")
     flag("--mix", help="modality weights P,EP,E for pose, ego+pose, ego (e.g. 1,1,1)")
-    flag("--seed", type=int)
+    flag("--seed", type=int, help="sampling seed (never changes the split)")
+    flag("--split-seed", type=int, help="seed of the hash split rule (default 0)")
     flag("--val-frac", type=float, help="share of source groups held out for val")
+    flag("--val-groups", help="val list file (`gemnav-data split`): exactly these groups in val")
     flag("--val-only", action=argparse.BooleanOptionalAction, help="everything in val")
     flag("--flip", action=argparse.BooleanOptionalAction, help="add mirrored twins")
     flag("--neg-frac", type=float, help="share of image-bearing rows made negatives")
-    flag("--stop-frac", type=float, help="share of candidates made stop rows")
-    flag("--stride", type=int, help="candidate current frames every N frames")
+    flag("--stop-frac", type=float, help="share of stop rows in each split, after filtering")
+    flag("--stride", type=int, help="candidate current frames every N frames (0 = sigma)")
+    flag("--rate", dest="rate_hz", type=float, help="frame rate of waypoint times (Hz)")
+    flag("--standing-max", dest="standing_max_m", type=float,
+         help="trajectory rows whose waypoints stay within this (m) are standing")
+    flag("--standing-keep", type=float, help="share of standing trajectory rows kept (0..1)")
     flag("--goal-radius", dest="goal_radius_m", type=float, help="stop radius (m)")
     flag("--behind-x", dest="behind_x_m", type=float, help="drop goals with body x below (m)")
     flag("--rotation-max-deg", type=float, help="drop stop rows turning more than (deg)")
@@ -392,9 +437,10 @@ def _summary(out: Path, counts: dict[str, Any], seconds: float) -> str:
         lines.append(f"  {s:5s} {d['rows']:8d} rows  pose {d['pose']}  ego+pose {d['ego+pose']}  "
                      f"ego {d['ego']}  stop {d[TARGET_REACHED]}  neg {d[TARGET_UNREACHABLE]}  "
                      f"eval {d['eval_subset']}  groups {len(counts['source_groups'][s])}")
-    lines.append(f"  dropped: short horizon {counts['dropped_short_horizon']}, redraws exhausted "
-                 f"{counts['dropped_redraw_exhausted']}, behind {counts['dropped_behind']}, "
-                 f"rotation {counts['dropped_rotation']}; flips {counts['flips']}")
+    drops = {k.removeprefix("dropped_"): v for k, v in counts.items()
+             if k.startswith("dropped_")}
+    lines.append("  dropped: " + ", ".join(f"{k} {v}" for k, v in drops.items())
+                 + f"; standing rows kept {counts['standing_rows']}; flips {counts['flips']}")
     return "\n".join(lines)
 
 
@@ -418,6 +464,21 @@ def run(args: argparse.Namespace) -> int:
         print(f"gemnav-data build: warning: split(s) {notes['_negatives_impossible_splits']} hold "
               f"a single source_group: {notes['negatives_impossible']} rows could not become "
               "negatives", file=sys.stderr)
+    for w in notes["_split_warnings"]:
+        print(f"gemnav-data build: warning: {w}", file=sys.stderr)
+    if notes["negatives_fallback"]:
+        print(f"gemnav-data build: warning: {notes['negatives_fallback']} negatives took their "
+              "goal from another robot/camera (their split holds no other bag of theirs)",
+              file=sys.stderr)
+    if notes["stop_short"]:
+        print(f"gemnav-data build: warning: too few stop candidates for stop_frac "
+              f"{cfg.stop_frac}: short by {notes['stop_short']} rows", file=sys.stderr)
+    tm = notes["_timing"]
+    if tm["rate_mismatch_trajectories"]:
+        print(f"gemnav-data build: warning: {tm['rate_mismatch_trajectories']} trajectories' "
+              f"mean frame rate differs from rate_hz {cfg.rate_hz} by more than "
+              f"{RATE_MISMATCH:.0%} (e.g. {tm['_rate_mismatch_examples']}); waypoints use exact "
+              "times, but history and frame-sampler offsets count frames", file=sys.stderr)
     write_manifest(table, info["meta"], out, overwrite=args.overwrite)
     if not args.quiet:
         print(_summary(out, notes, time.perf_counter() - started))

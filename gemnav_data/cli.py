@@ -17,6 +17,7 @@ from gemnav_data.errors import GemNavDataError
 COMMANDS: dict[str, tuple[str, str]] = {
     "synth": ("gemnav_data.synth", "write synthetic SCAND-/TokenWalker-like recordings"),
     "extract": ("gemnav_data.extract", "recordings -> frame store of synced images and poses"),
+    "split": ("gemnav_data.splitlist", "write a stratified val list (pins a split)"),
     "build": ("gemnav_data.build", "frame store -> Parquet manifest"),
     "inspect": ("gemnav_data.inspection", "summarise (and plot) a manifest"),
     "validate": ("gemnav_data.validation", "recompute every manifest row from the frame store"),

@@ -41,7 +41,7 @@ from gemnav_data.errors import GemNavDataError
 from gemnav_data.geometry import quat_normalize, quat_to_rpy
 from gemnav_data.jpeg import JpegError, encode_raw, jpeg_info
 from gemnav_data.profiles import CorpusProfile, load_profile
-from gemnav_data.sync import choose_stamps, decimate, interpolate, sort_dedupe
+from gemnav_data.sync import choose_stamps_pair, decimate, interpolate, sort_dedupe
 from gemnav_data.trajectory import SegmentConfig, path_length_m, segment
 
 EXTRACT_VERSION = 1
@@ -67,7 +67,8 @@ INDEX_SCHEMA = pa.schema(
         ("duration_s", pa.float64()),
         ("path_length_m", pa.float64()),
         ("rate_hz", pa.float64()),
-        # the rate the frames really have: a 30.9 Hz camera under a 20 Hz rate_hz gives ~15.5
+        # the rate the frames really have: ~rate_hz for a faster camera (the frame nearest each
+        # tick is kept), the camera's own rate for a slower one
         ("mean_rate_hz", pa.float64()),
         ("corpus", pa.string()),
         ("profile", pa.string()),
@@ -441,11 +442,10 @@ def _extract(job: BagJob, rec: Recording, slot: int) -> dict[str, Any]:
         file=sys.stderr,
     ) as bar:
         st = _read(rec, spool, bar)
-    img_t, img_fb = choose_stamps(
-        np.frombuffer(st.img_stamp, np.int64), np.frombuffer(st.img_recv, np.int64)
-    )
-    pose_t, pose_fb = choose_stamps(
-        np.frombuffer(st.pose_stamp, np.int64), np.frombuffer(st.pose_recv, np.int64)
+    # Either stream without header stamps: receive time for both (never a mix of clocks).
+    img_t, pose_t, stamp_source, img_fb, pose_fb = choose_stamps_pair(
+        np.frombuffer(st.img_stamp, np.int64), np.frombuffer(st.img_recv, np.int64),
+        np.frombuffer(st.pose_stamp, np.int64), np.frombuffer(st.pose_recv, np.int64),
     )
     pose = np.frombuffer(st.pose, np.float64).reshape(-1, 7)
     si, sp = sort_dedupe(img_t), sort_dedupe(pose_t)
@@ -460,7 +460,6 @@ def _extract(job: BagJob, rec: Recording, slot: int) -> dict[str, Any]:
     cfg = SegmentConfig(prof.max_time_gap_s, prof.max_speed_mps, prof.min_frames)
     seg = segment(img_t[frames], xyz, quat, cfg)
 
-    stamp_source = "header" if img_fb == 0 and pose_fb == 0 else "receive"
     settings = {
         "corpus": job.corpus,
         "profile": prof.name,
@@ -610,7 +609,8 @@ def format_report(rows: list[dict[str, Any]]) -> str:
     out += [fmt.format(*ln) for ln in lines]
     notes = [f"  {r['group']}: {r['reason']}" for r in rows if r.get("reason")]
     notes += [
-        f"  {r['group']}: {r['stamp_fallback']} messages had no header stamp; receive time used"
+        f"  {r['group']}: {r['stamp_fallback']} messages had no header stamp; receive time "
+        "used for both streams"
         for r in rows
         if r.get("stamp_source") == "receive"
     ]

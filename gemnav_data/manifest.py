@@ -45,6 +45,7 @@ MANIFEST_SCHEMA = pa.schema(
         ("history", pa.list_(pa.int32())),
         ("goal_traj_id", pa.string()),
         ("goal_t", pa.int32()),
+        ("pos_goal_t", pa.int32()),
         ("modality", pa.int8()),
         ("target", pa.string()),
         ("waypoints", pa.list_(pa.float32(), 2 * N_WAYPOINTS)),

@@ -1,54 +1,124 @@
-"""Trajectory-disjoint train/val splits and the fixed evaluation subset.
+"""Train/val splits that belong to the bags, and the fixed evaluation subset.
 
 Splits are made on ``source_group`` (the bag a segment came from), so segments of one bag never
-straddle splits. Groups are ordered by ``sha256(f"{seed}:{group}")``, a function of the seed and
-the group NAME only: adding, removing or reordering files moves no other group. The first
-``n_val`` groups in that order are validation, where ``n_val = round(val_frac * n_groups)``,
-raised to 1 when there are >= 2 groups and val_frac > 0, and capped at ``n_groups - 1`` unless
-val_frac = 1 (so a train split remains). A validation-only corpus puts every group in val.
+straddle splits. Two rules, both functions of the group NAME and a split seed only (never of the
+sampling seed, the mix, h, the sampler or the other bags):
+
+- hash rule (the default): a group is in val iff ``u(g) < val_frac``, where ``u(g)`` is
+  ``sha256(f"{split_seed}:{g}")`` read as a number in [0, 1). Each group decides alone, so
+  adding or removing a bag never moves another, and two stores holding overlapping bags agree
+  on every common bag. It can leave val empty or a robot out of val; ``build`` then warns and
+  names the fix below (it never moves bags to repair it).
+- a val list (``gemnav-data split`` writes one, ``build --val-groups FILE`` reads it): exactly
+  the listed groups are val. ``stratified_val`` makes it per robot: each robot's groups in
+  ``u`` order, the first ``round(val_frac * n)`` of them val, at least one and at most n - 1
+  when the robot has two or more (a robot with one bag follows the hash rule).
+
+A validation-only corpus puts every group in val. The split's fingerprint is
+``sha256`` of the sorted val group names joined by newlines (first 16 hex digits).
 
 Eval subset rule (paper, "Validation Setup Detail"): in the val split, ``size`` rows (500), or
-every row when the split has fewer. The size is shared equally among the modalities present
-(water-filling: a modality with fewer rows than its share gives the rest to the others; a unit
-left over goes to the lowest modality id with room). Within a modality the quota is shared
-among targets in proportion to their counts (largest remainder, ties to target order), so stop
-(``goal_reached``) and negative rows appear at their share. Rows of each (modality, target) cell
-are drawn uniformly with the build's generator.
+every row when the split has fewer, at most one row per (traj_id, t) (a flip twin and its
+original are one sample: which of the two is drawn). Samples are shared equally among the
+modalities present, each modality's share equally among the robots present (water-filling: a
+cell with fewer samples than its share gives the rest to the others; a unit left over goes to
+the lowest key with room); within a (modality, robot) cell the quota is shared among targets in
+proportion to their counts (largest remainder, ties to target order), so stop and negative rows
+appear at their share. Samples of each cell are drawn uniformly with the build's generator.
 """
 
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
+from gemnav_data.errors import GemNavDataError
+
 SPLITS = ("train", "val")
 TRAIN, VAL = 0, 1
+K = TypeVar("K", int, tuple[int, int])
 
 
-def group_order(groups: list[str], seed: int) -> list[str]:
-    """Distinct groups in the seeded, name-determined order."""
-    def key(g: str) -> str:
-        return hashlib.sha256(f"{seed}:{g}".encode()).hexdigest()
-    return sorted(set(groups), key=lambda g: (key(g), g))
+def group_u(group: str, split_seed: int) -> float:
+    """The group's hash position in [0, 1) for this split seed."""
+    digest = hashlib.sha256(f"{split_seed}:{group}".encode()).digest()
+    return int.from_bytes(digest[:8], "big") / 2.0**64
 
 
-def n_val_groups(n_groups: int, val_frac: float) -> int:
-    if n_groups == 0 or val_frac <= 0:
-        return 0
-    if val_frac >= 1:
-        return n_groups
-    n = max(1, round(val_frac * n_groups)) if n_groups >= 2 else 0
-    return min(n, n_groups - 1)
+def assign_groups(groups: Iterable[str], split_seed: int, val_frac: float, val_only: bool,
+                  val_list: Iterable[str] | None = None) -> dict[str, int]:
+    """Split code (TRAIN or VAL) of every distinct group (see the module docstring)."""
+    names = sorted(set(groups))
+    if val_only:
+        return dict.fromkeys(names, VAL)
+    if val_list is not None:
+        chosen = set(val_list)
+        return {g: VAL if g in chosen else TRAIN for g in names}
+    return {g: VAL if group_u(g, split_seed) < val_frac else TRAIN for g in names}
 
 
-def assign_groups(groups: list[str], seed: int, val_frac: float,
-                  val_only: bool) -> dict[str, int]:
-    """Split code (TRAIN or VAL) of every group."""
-    order = group_order(groups, seed)
-    n_val = len(order) if val_only else n_val_groups(len(order), val_frac)
-    return {g: (VAL if i < n_val else TRAIN) for i, g in enumerate(order)}
+def stratified_val(robot_of_group: Mapping[str, str], split_seed: int,
+                   val_frac: float) -> list[str]:
+    """Val groups of a stratified list: per robot, the first of its groups in hash order."""
+    by_robot: dict[str, list[str]] = {}
+    for g, r in robot_of_group.items():
+        by_robot.setdefault(r, []).append(g)
+    val: list[str] = []
+    for robot in sorted(by_robot):
+        order = sorted(by_robot[robot], key=lambda g: (group_u(g, split_seed), g))
+        n = len(order)
+        if n == 1:
+            k = int(group_u(order[0], split_seed) < val_frac)
+        else:
+            k = min(max(1, round(val_frac * n)), n - 1) if val_frac > 0 else 0
+        val += order[:k]
+    return sorted(val)
+
+
+def split_fingerprint(val_groups: Iterable[str]) -> str:
+    return hashlib.sha256("\n".join(sorted(set(val_groups))).encode()).hexdigest()[:16]
+
+
+def read_val_list(path: str | Path, known: Iterable[str]) -> list[str]:
+    """The groups of a val list file (``#`` comments, one group a line); unknown names fail."""
+    path = Path(path)
+    if not path.is_file():
+        raise GemNavDataError(f"{path}: val list not found; write one with `gemnav-data split`")
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise GemNavDataError(f"{path}: unreadable val list ({exc})") from exc
+    names = [ln.split("#", 1)[0].strip() for ln in lines]
+    names = [n for n in names if n]
+    unknown = sorted(set(names) - set(known))
+    if unknown:
+        raise GemNavDataError(
+            f"{path}: source group(s) {unknown[:5]} not in the frame store "
+            f"({len(unknown)} unknown); fix the list or rebuild it with `gemnav-data split`")
+    return sorted(set(names))
+
+
+def split_warnings(split_of: Mapping[str, int], robot_of_group: Mapping[str, str],
+                   val_only: bool) -> list[str]:
+    """What is wrong with a split a lab should fix (empty split, robot absent from val)."""
+    if val_only or not split_of:
+        return []
+    out = []
+    for code, name in ((VAL, "val"), (TRAIN, "train")):
+        if not any(c == code for c in split_of.values()):
+            out.append(f"the {name} split is empty")
+    robots: dict[str, list[int]] = {}
+    for g, c in split_of.items():
+        robots.setdefault(robot_of_group.get(g, ""), []).append(c)
+    for r, codes in sorted(robots.items()):
+        if len(codes) >= 2 and VAL not in codes and any(c == VAL for c in split_of.values()):
+            out.append(f"robot {r!r} ({len(codes)} bags) has no bag in val")
+    return out
 
 
 def _largest_remainder(total: int, weights: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -62,8 +132,8 @@ def _largest_remainder(total: int, weights: NDArray[np.int64]) -> NDArray[np.int
     return base
 
 
-def modality_quotas(counts: dict[int, int], size: int) -> dict[int, int]:
-    """Water-filled equal shares of ``size`` among modalities with rows (see module docstring)."""
+def water_fill(counts: Mapping[K, int], size: int) -> dict[K, int]:
+    """Equal shares of ``size`` among keys with items, water-filled (see module docstring)."""
     present = sorted(m for m, c in counts.items() if c > 0)
     quota = dict.fromkeys(present, 0)
     left = min(size, sum(counts[m] for m in present))
@@ -79,29 +149,49 @@ def modality_quotas(counts: dict[int, int], size: int) -> dict[int, int]:
     return quota
 
 
-def eval_cell_quotas(modality: NDArray[np.integer], target: NDArray[np.integer],
-                     size: int) -> dict[tuple[int, int], int]:
-    """Rows per (modality, target code) in an eval subset drawn from these rows."""
+def modality_quotas(counts: dict[int, int], size: int) -> dict[int, int]:
+    return water_fill(counts, size)
+
+
+def eval_cell_quotas(modality: NDArray[np.integer], robot: NDArray[np.integer],
+                     target: NDArray[np.integer], size: int) -> dict[tuple[int, int, int], int]:
+    """Samples per (modality, robot, target) in an eval subset drawn from these samples."""
     counts = {int(m): int((modality == m).sum()) for m in np.unique(modality)}
-    out: dict[tuple[int, int], int] = {}
-    for m, q in modality_quotas(counts, size).items():
-        targets = np.unique(target[modality == m])
-        cell_n = np.array([((modality == m) & (target == k)).sum() for k in targets], np.int64)
-        for k, n in zip(targets, _largest_remainder(q, cell_n), strict=True):
-            out[(m, int(k))] = int(n)
+    out: dict[tuple[int, int, int], int] = {}
+    for m, q in water_fill(counts, size).items():
+        in_m = modality == m
+        per_robot = {int(r): int((in_m & (robot == r)).sum()) for r in np.unique(robot[in_m])}
+        for r, qr in water_fill(per_robot, q).items():
+            cell = in_m & (robot == r)
+            targets = np.unique(target[cell])
+            cell_n = np.array([(cell & (target == k)).sum() for k in targets], np.int64)
+            for k, n in zip(targets, _largest_remainder(qr, cell_n), strict=True):
+                out[(m, r, int(k))] = int(n)
     return out
 
 
-def eval_subset(modality: NDArray[np.integer], target: NDArray[np.integer],
+def eval_subset(pair: NDArray[np.integer], modality: NDArray[np.integer],
+                robot: NDArray[np.integer], target: NDArray[np.integer],
                 is_val: NDArray[np.bool_], size: int,
                 rng: np.random.Generator) -> NDArray[np.bool_]:
-    """Mask of the eval-subset rows (only val rows; see the module docstring)."""
-    chosen = np.zeros(modality.size, dtype=bool)
+    """Mask of the eval-subset rows. ``pair`` numbers the samples (a row and its flip twin share
+    one number, and then their modality, robot and target); at most one row per sample."""
+    chosen = np.zeros(pair.size, dtype=bool)
     val = np.flatnonzero(is_val)
     if not val.size:
         return chosen
-    quotas = eval_cell_quotas(modality[val], target[val], size)
-    for (m, k), q in sorted(quotas.items()):
-        cell = val[(modality[val] == m) & (target[val] == k)]
-        chosen[cell[rng.permutation(cell.size)[:q]]] = True
+    _, first, inverse = np.unique(pair[val], return_index=True, return_inverse=True)
+    rep = val[first]                                  # one row per sample
+    quotas = eval_cell_quotas(modality[rep], robot[rep], target[rep], size)
+    picked = []
+    for (m, r, k), q in sorted(quotas.items()):
+        cell = np.flatnonzero((modality[rep] == m) & (robot[rep] == r) & (target[rep] == k))
+        picked.append(cell[rng.permutation(cell.size)[:q]])
+    samples = np.sort(np.concatenate(picked)) if picked else np.zeros(0, np.int64)
+    # Which row of each picked sample: uniform over its rows (original or twin).
+    rows_of = np.argsort(inverse, kind="stable")
+    n_rows = np.bincount(inverse, minlength=first.size)
+    start = np.concatenate([[0], np.cumsum(n_rows)[:-1]])
+    which = np.floor(rng.random(samples.size) * n_rows[samples]).astype(np.int64)
+    chosen[val[rows_of[start[samples] + which]]] = True
     return chosen

@@ -1,14 +1,18 @@
 """Synchronisation of images with poses (pure numpy).
 
-1. ``choose_stamps``: each message's time is its header stamp; a zero stamp (recorder left it
-   unset) falls back to the receive time, and the fallback is counted.
+1. ``choose_stamps_pair``: each message's time is its header stamp. When any message of EITHER
+   stream has a zero header stamp (the recorder left it unset), both streams use receive time
+   for every message: header stamps of one stream are never paired with receive stamps of the
+   other (their clocks and latencies differ). The zero stamps are counted per stream.
 2. ``sort_dedupe``: stamps sorted per topic (bags are in receive order, header stamps need not
    be); equal stamps keep the first message received, the others are counted as duplicates.
 3. ``interpolate``: the pose at each image stamp, position linear and orientation by slerp,
    between the pose samples on either side. An image is dropped (and counted) unless a pose
    sample lies on each side within ``max_gap_ns``; an exact match needs only itself.
-4. ``decimate``: frames at the profile rate: keep a frame when its stamp is at least one period
-   (less a tolerance) after the last kept one; a camera slower than the rate keeps every frame.
+4. ``decimate``: frames at the profile rate: for each tick of a ``rate_hz`` grid starting at
+   the first stamp, the frame nearest the tick; a camera slower than the rate keeps every
+   frame. Kept frames are then unevenly spaced (a 25 Hz camera at 20 Hz gives 40 and 80 ms
+   steps), which is why the build places waypoints at exact times, not frame counts.
 """
 
 from __future__ import annotations
@@ -22,6 +26,18 @@ from gemnav_data.geometry import slerp
 
 I64 = NDArray[np.int64]
 F64 = NDArray[np.float64]
+def choose_stamps_pair(img_header_ns: I64, img_recv_ns: I64, pose_header_ns: I64,
+                       pose_recv_ns: I64) -> tuple[I64, I64, str, int, int]:
+    """(image times, pose times, "header" | "receive", zero image stamps, zero pose stamps)."""
+    img_h = np.asarray(img_header_ns, dtype=np.int64)
+    pose_h = np.asarray(pose_header_ns, dtype=np.int64)
+    n_img, n_pose = int(np.count_nonzero(img_h == 0)), int(np.count_nonzero(pose_h == 0))
+    if n_img or n_pose:
+        return (np.asarray(img_recv_ns, dtype=np.int64), np.asarray(pose_recv_ns, np.int64),
+                "receive", n_img, n_pose)
+    return img_h, pose_h, "header", 0, 0
+
+
 def choose_stamps(header_ns: I64, recv_ns: I64) -> tuple[I64, int]:
     """Header stamps, receive times where the header stamp is 0; and how many fell back."""
     header_ns = np.asarray(header_ns, dtype=np.int64)

@@ -96,30 +96,6 @@ def _check(name: str, bad: Mask | int, what: str, checks: list[Check]) -> None:
     checks.append(Check(name, n_bad == 0, n_bad, "ok" if n_bad == 0 else f"{n_bad} {what}"))
 
 
-def _search_match(poses: sampling.Poses, base: NDArray[np.int64], last: NDArray[np.int64],
-                  goal_w: NDArray[np.float64], dist: NDArray[np.float64]) -> Mask:
-    """Whether some frame j in (base, last] lies within GOAL_MATCH_TOL_M of goal_w.
-
-    Frames with arc length from base below dist - tol cannot (displacement <= arc length)."""
-    lo = np.searchsorted(poses.arclen_m, poses.arclen_m[base] + dist - 2 * GOAL_MATCH_TOL_M)
-    lo = np.maximum(lo.astype(np.int64), base + 1)
-    found = np.zeros(base.size, dtype=bool)
-    active = np.flatnonzero(lo <= last)
-    window = 16
-    while active.size:
-        idx = lo[active, None] + np.arange(window)
-        valid = idx <= last[active, None]
-        idx = np.minimum(idx, last[active, None])
-        near = np.hypot(poses.x_m[idx] - goal_w[active, 0:1], poses.y_m[idx] - goal_w[active, 1:2])
-        hit = ((near <= GOAL_MATCH_TOL_M) & valid).any(axis=1)
-        found[active[hit]] = True
-        rest = active[~hit]
-        lo[rest] += window
-        active = rest[lo[rest] <= last[rest]]
-        window = min(window * 2, 4096)
-    return found
-
-
 def run_checks(manifest: Path, frames: Path, images: bool = True) -> list[Check]:
     """Every check on ``manifest``; ``images=False`` skips frames_exist (a poses-only store)."""
     checks: list[Check] = []
@@ -157,71 +133,67 @@ def run_checks(manifest: Path, frames: Path, images: bool = True) -> list[Check]
     ok = ~ref_bad
     traj, gtraj, t, gt = (np.where(ok, a, 0) for a in (traj, gtraj, t, gt))
 
-    sigma = int(cfg["sigma_frames"])
+    sigma, rate = int(cfg["sigma_frames"]), float(cfg["rate_hz"])
     flip = tab.column("flip").to_numpy(zero_copy_only=False).astype(bool)
     sgn = np.where(flip, -1.0, 1.0)
     wp, wp_valid = _fixed(tab.column("waypoints"), 2 * N_WAYPOINTS)
-    exp_wp = sampling.waypoints_body(poses, traj, t, sigma)
+    exp_wp = sampling.waypoints_body(poses, traj, t, sigma, rate)
     exp_wp[:, 1::2] *= sgn[:, None]
-    full = sampling.has_waypoints(poses, traj, t, sigma)
+    full = sampling.has_waypoints(poses, traj, t, sigma, rate)
     wp_err = np.abs(wp.astype(np.float32) - exp_wp.astype(np.float32)).max(axis=1, initial=0)
     bad = ok & ((wp_valid != full) | (wp_valid & ~(wp_err <= WP_TOL_M))
                 | (~wp_valid & (target != T_REACHED)))
-    _check("waypoints", bad, "rows whose waypoints differ from the poses", checks)
+    _check("waypoints", bad, "rows whose waypoints differ from the poses at the exact "
+           "waypoint times", checks)
 
+    # The positive goal: goal_t itself, or for a negative the replaced goal pos_goal_t.
+    pgt = tab.column("pos_goal_t").to_numpy().astype(np.int64)
+    neg = target == T_UNREACHABLE
+    pos_bad = ok & ((pgt < 0) | (pgt >= nf[traj]) | (~neg & (pgt != gt)))
+    _check("pos_goal_t", pos_bad, "rows whose pos_goal_t is out of range or differs from "
+           "goal_t on a positive row", checks)
+    ok &= ~pos_bad
+    pgt = np.where(ok, pgt, 0)
     xy, _ = _fixed(tab.column("goal_xy"), 2)
     dist = tab.column("goal_dist_m").to_numpy().astype(np.float64)
     dyaw = tab.column("goal_dyaw_rad").to_numpy().astype(np.float64)
-    neg = target == T_UNREACHABLE
-    own = ok & ~neg
-    e_xy, e_dist, e_dyaw = sampling.goal_geometry(poses, traj, t, gtraj, gt)
+    e_xy, e_dist, e_dyaw = sampling.goal_geometry(poses, traj, t, traj, pgt)
     e_xy[:, 1] *= sgn
     e_dyaw = wrap_angle(sgn * e_dyaw)
-    geo_bad = own & ((np.abs(xy - e_xy.astype(np.float32)).max(axis=1) > WP_TOL_M)
-                     | (np.abs(dist - e_dist) > WP_TOL_M)
-                     | (np.abs(wrap_angle(dyaw - e_dyaw)) > ANGLE_TOL_RAD))
-    base = poses.starts[traj] + t
-    xy_world_body = np.stack([xy[:, 0], sgn * xy[:, 1]], axis=1)     # un-mirrored
-    c, s = np.cos(poses.yaw_rad[base]), np.sin(poses.yaw_rad[base])
-    goal_w = np.stack([poses.x_m[base] + c * xy_world_body[:, 0] - s * xy_world_body[:, 1],
-                       poses.y_m[base] + s * xy_world_body[:, 0] + c * xy_world_body[:, 1]], 1)
-    neg_rows = np.flatnonzero(ok & neg)
-    neg_match = np.zeros(n, dtype=bool)
-    if cfg.get("sampler") == "frame":
-        k = np.arange(1, N_WAYPOINTS + 1) * sigma
-        cand = np.minimum(base[neg_rows, None] + k, poses.last[traj[neg_rows]][:, None])
-        near = np.hypot(poses.x_m[cand] - goal_w[neg_rows, 0:1],
-                        poses.y_m[cand] - goal_w[neg_rows, 1:2]) <= GOAL_MATCH_TOL_M
-        neg_match[neg_rows] = near.any(axis=1)
-    else:
-        neg_match[neg_rows] = _search_match(poses, base[neg_rows], poses.last[traj[neg_rows]],
-                                            goal_w[neg_rows], dist[neg_rows])
-    geo_bad |= ok & neg & ((np.abs(dist - np.hypot(xy[:, 0], xy[:, 1])) > WP_TOL_M) | ~neg_match)
-    _check("goal_geometry", geo_bad, "rows whose goal differs from the poses", checks)
+    geo_bad = ok & ((np.abs(xy - e_xy.astype(np.float32)).max(axis=1) > WP_TOL_M)
+                    | (np.abs(dist - e_dist) > WP_TOL_M)
+                    | (np.abs(wrap_angle(dyaw - e_dyaw)) > ANGLE_TOL_RAD))
+    _check("goal_geometry", geo_bad, "rows whose goal_xy/dist/dyaw differ from the poses at "
+           "(pos_)goal_t", checks)
 
-    traj_rows = ok & (target == T_TRAJ)
+    base = poses.starts[traj] + t
+    pos_flat = poses.starts[traj] + pgt
     stop_rows = ok & (target == T_REACHED)
-    _check("goal_ahead", (traj_rows & (gt <= t)) | (stop_rows & (gt < t)),
-           "rows whose goal is not ahead of t", checks)
+    plan_rows = ok & (target != T_REACHED)          # trajectory rows and negatives
+    _check("goal_ahead", ok & (pgt <= t), "rows whose goal frame is not strictly after t "
+           "(stop rows included: t_g > t)", checks)
+    radius = float(cfg["goal_radius_m"])
+    d2_goal = sampling.displacement_sq_m2(poses, base, pos_flat)
+    _check("goal_outside_radius", plan_rows & (d2_goal <= radius ** 2),
+           "trajectory/negative rows whose goal lies inside the goal radius", checks)
 
     if cfg.get("sampler") == "distance":
-        rows = np.flatnonzero(traj_rows & (gt > t))
-        b, g = base[rows], poses.starts[traj[rows]] + gt[rows]
-        d2_tg = sampling.displacement_sq_m2(poses, b, g)
+        rows = np.flatnonzero(plan_rows & (pgt > t))
+        b, g = base[rows], pos_flat[rows]
+        d2_tg = d2_goal[rows]
         thr2 = np.minimum(d2_tg, float(cfg["d_max_m"]) ** 2)
         earlier = sampling.first_exceeding(poses, b, b + 1, g - 1, thr2, inclusive=True)
         bad_rule = np.zeros(n, dtype=bool)
         bad_rule[rows] = (earlier >= 0) | ~(d2_tg > float(cfg["d_min_m"]) ** 2)
         _check("distance_rule", bad_rule, "goals that are not the first frame beyond a d", checks)
     else:
-        off = gt - t
-        _check("frame_rule", traj_rows & ((off % sigma != 0) | (off < sigma)
+        off = pgt - t
+        _check("frame_rule", plan_rows & ((off % sigma != 0) | (off < sigma)
                                           | (off > N_WAYPOINTS * sigma)),
                "goals not at t + k*sigma, k in 1..8", checks)
 
-    rows = np.flatnonzero(stop_rows & (gt >= t))
+    rows = np.flatnonzero(stop_rows & (gt > t))
     b = base[rows]
-    radius = float(cfg["goal_radius_m"])
     left = sampling.first_exceeding(poses, b, b + 1, b + gt[rows] - t[rows],
                                     np.full(rows.size, radius**2), inclusive=True)
     stop_bad = np.zeros(n, dtype=bool)
@@ -231,25 +203,28 @@ def run_checks(manifest: Path, frames: Path, images: bool = True) -> list[Check]
     behind = ok & (xy[:, 0] < float(cfg["behind_x_m"]))
     rot = stop_rows & (np.abs(dyaw) > np.deg2rad(float(cfg["rotation_max_deg"])) + ANGLE_TOL_RAD)
     _check("filters", behind | rot, "rows the behind/rotation filters should have dropped", checks)
+    stand = plan_rows & sampling.standing(np.where(wp_valid[:, None], wp, np.nan),
+                                          float(cfg["standing_max_m"]))
+    stand_bad = stand if float(cfg["standing_keep"]) == 0 else np.zeros(n, dtype=bool)
+    _check("standing", stand_bad, "standing trajectory rows with standing_keep = 0", checks)
+
+    checks.append(_stop_share_check(meta, split, target, flip, float(cfg["stop_frac"])))
 
     group_names, group_of_traj = np.unique(np.asarray(poses.groups, dtype=object),
                                            return_inverse=True)
-    expected = splits.assign_groups(list(poses.groups), int(cfg["seed"]),
-                                    float(cfg["val_frac"]), bool(cfg["val_only"]))
-    exp_split = np.array([expected[g] for g in group_names], dtype=np.int64)
+    checks.append(_split_check(meta, cfg, poses, group_names, group_of_traj, traj, split, ok))
+    exp_split = split_codes(meta, cfg, poses, group_names)
     rg = group_of_traj[traj]
-    per_group = np.zeros((len(group_names), 2), dtype=np.int64)
-    np.add.at(per_group, (rg[ok], np.maximum(split[ok], 0)), 1)
-    straddle = np.asarray((per_group > 0).all(axis=1))
-    _check("splits", ok & (straddle[rg] | (split != exp_split[rg])),
-           f"rows in a split their source_group does not belong to ({int(straddle.sum())} "
-           "groups straddle splits)", checks)
-
+    kind_names, kind_of_traj = np.unique(np.asarray(poses.kinds, dtype=object),
+                                         return_inverse=True)
+    del kind_names
     other = gtraj != traj
     n_bad = ok & ((other != neg) | (neg & ((group_of_traj[gtraj] == rg)
                                            | (split != exp_split[group_of_traj[gtraj]])
                                            | ~np.isin(modality, IMAGE_MODALITIES))))
     _check("negatives", n_bad, "rows with a bad negative / foreign goal", checks)
+    checks.append(_negative_kind_check(meta, neg & ok & ~flip, traj, gtraj, kind_of_traj,
+                                       group_of_traj, exp_split))
 
     h, delta = int(cfg["history"]), int(cfg["history_stride"])
     hist = tab.column("history").combine_chunks()
@@ -283,13 +258,98 @@ def run_checks(manifest: Path, frames: Path, images: bool = True) -> list[Check]
                checks)
 
     ev = tab.column("eval_subset").to_numpy(zero_copy_only=False).astype(bool)
-    val = split == splits.VAL
-    quotas = splits.eval_cell_quotas(modality[val], target[val], int(cfg["eval_size"]))
-    cells_bad = sum(abs(int((ev & val & (modality == m) & (target == k)).sum()) - q)
-                    for (m, k), q in quotas.items())
-    _check("eval_subset", int((ev & ~val).sum()) + cells_bad,
-           "eval-subset rows outside val or off the balanced quota", checks)
+    checks.append(_eval_check(ev, split == splits.VAL, traj, t, flip, modality,
+                              kind_of_traj[traj], target, int(cfg["eval_size"])))
     return checks
+
+
+def split_codes(meta: dict[str, Any], cfg: dict[str, Any], poses: sampling.Poses,
+                group_names: NDArray[Any]) -> NDArray[np.int64]:
+    """The split code each group must have, from the recorded rule (hash rule recomputed)."""
+    block = meta.get("split", {})
+    rule = block.get("rule", "hash")
+    val_list = block.get("val_groups") if rule == "list" else None
+    expected = splits.assign_groups(list(poses.groups), int(cfg["split_seed"]),
+                                    float(cfg["val_frac"]), bool(cfg["val_only"]), val_list)
+    return np.array([expected[g] for g in group_names], dtype=np.int64)
+
+
+def _split_check(meta: dict[str, Any], cfg: dict[str, Any], poses: sampling.Poses,
+                 group_names: NDArray[Any], group_of_traj: NDArray[np.int64],
+                 traj: NDArray[np.int64], split: NDArray[np.int64], ok: Mask) -> Check:
+    """Each group in one split, the split of the recorded rule, metadata consistent with it."""
+    exp_split = split_codes(meta, cfg, poses, group_names)
+    rg = group_of_traj[traj]
+    per_group = np.zeros((len(group_names), 2), dtype=np.int64)
+    np.add.at(per_group, (rg[ok], np.maximum(split[ok], 0)), 1)
+    straddle = np.asarray((per_group > 0).all(axis=1))
+    bad = int(np.count_nonzero(ok & (straddle[rg] | (split != exp_split[rg]))))
+    block = meta.get("split", {})
+    val = sorted(str(g) for g, c in zip(group_names, exp_split, strict=True) if c == splits.VAL)
+    meta_bad = int(block.get("val_groups") != val
+                   or block.get("fingerprint") != splits.split_fingerprint(val))
+    detail = "ok" if not (bad or meta_bad) else (
+        f"{bad} rows in a split their source_group does not belong to ({int(straddle.sum())} "
+        f"groups straddle splits)" + ("; metadata split block disagrees with the rule"
+                                      if meta_bad else ""))
+    return Check("splits", not (bad or meta_bad), bad + meta_bad, detail)
+
+
+def _stop_share_check(meta: dict[str, Any], split: NDArray[np.int64], target: NDArray[np.int64],
+                      flip: Mask, frac: float) -> Check:
+    """Per split, stop rows among the originals within half a row of stop_frac (unless the
+    build recorded the split as short of stop candidates)."""
+    short = meta.get("counts", {}).get("stop_short", {})
+    bad = []
+    for i, name in enumerate(splits.SPLITS):
+        m = (split == i) & ~flip
+        rows, stops = int(m.sum()), int((m & (target == T_REACHED)).sum())
+        if rows and abs(stops - frac * rows) > 0.5 + 1e-9 and not (
+                name in short and stops < frac * rows):
+            bad.append(f"{name}: {stops} stop rows in {rows} ({stops / rows:.2%}, want "
+                       f"{frac:.0%})")
+    return Check("stop_share", not bad, len(bad), "ok" if not bad else "; ".join(bad))
+
+
+def _negative_kind_check(meta: dict[str, Any], neg: Mask, traj: NDArray[np.int64],
+                         gtraj: NDArray[np.int64], kind: NDArray[np.int64],
+                         group: NDArray[np.int64], exp_split: NDArray[np.int64]) -> Check:
+    """A negative's goal is from the row's own robot/camera kind unless its split holds no
+    other group of that kind; the fallbacks equal the recorded count."""
+    tsplit = exp_split[group]
+    n_kinds = int(kind.max(initial=0)) + 1
+    others = np.zeros((2, n_kinds), dtype=np.int64)          # distinct groups per split, kind
+    for s_, k_ in {(int(a), int(b)) for a, b, in zip(tsplit, kind, strict=True)}:
+        others[s_, k_] = np.unique(group[(tsplit == s_) & (kind == k_)]).size
+    rows = np.flatnonzero(neg)
+    cross = kind[gtraj[rows]] != kind[traj[rows]]
+    allowed = others[tsplit[traj[rows]], kind[traj[rows]]] < 2
+    bad = int(np.count_nonzero(cross & ~allowed))
+    recorded = meta.get("counts", {}).get("negatives_fallback")
+    n_cross = int(np.count_nonzero(cross))
+    count_bad = recorded is not None and int(recorded) != n_cross
+    detail = "ok" if not (bad or count_bad) else (
+        f"{bad} negatives take another robot/camera's goal although their split has another "
+        f"bag of theirs; {n_cross} cross-kind negatives, metadata says {recorded}")
+    return Check("negative_kind", not (bad or count_bad), bad + int(count_bad), detail)
+
+
+def _eval_check(ev: Mask, val: Mask, traj: NDArray[np.int64], t: NDArray[np.int64], flip: Mask,
+                modality: NDArray[np.int64], kind: NDArray[np.int64], target: NDArray[np.int64],
+                size: int) -> Check:
+    """Only val rows, at most one row per (traj_id, t), cell counts of the rule in splits.py."""
+    key = traj * (int(t.max(initial=0)) + 1) + t
+    _, n_per = np.unique(key[ev], return_counts=True)
+    twins = int((n_per > 1).sum())
+    rep = val & ~flip
+    quotas = splits.eval_cell_quotas(modality[rep], kind[rep], target[rep], size)
+    cells_bad = sum(abs(int((ev & val & (modality == m) & (kind == r) & (target == k)).sum())
+                        - q) for (m, r, k), q in quotas.items())
+    outside = int((ev & ~val).sum())
+    bad = outside + twins + cells_bad
+    return Check("eval_subset", bad == 0, bad, "ok" if not bad else
+                 f"{outside} rows outside val, {twins} samples with both flip twins, "
+                 f"{cells_bad} rows off the (modality, robot, target) quotas")
 
 
 def _present_frames(store: FrameStore, poses: sampling.Poses) -> Mask:

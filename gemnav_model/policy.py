@@ -27,6 +27,11 @@ Documented behaviour on unusual input:
 - Images must be HxWx3 uint8 arrays or whole JPEGs, at least ``inputs.MIN_SIDE_PX`` on each
   side, history frames the current frame's size; anything else is a ``GemNavModelError``
   naming the image.
+- History spacing: the run folder records the seconds between history frames of each corpus
+  it was trained on (``history_stride_s``; SCAND 0.05 s, a 2 Hz stream 0.5 s). Pass the
+  deployment spacing as ``step(..., history_spacing_s=...)`` (or call
+  ``check_history_spacing``): when it differs from every recorded one by more than 25%, a
+  ``UserWarning`` says so (the model saw past frames at another time offset).
 - An output that is neither a trajectory nor a stop sequence is ``kind == "invalid"`` with no
   waypoints: the caller should hold position and step again.
 
@@ -279,12 +284,26 @@ class Policy:
         )
 
     # --- the robot API -----------------------------------------------------------------------
+    def check_history_spacing(self, spacing_s: float, tolerance: float = 0.25) -> str | None:
+        """Warn (and return the message) when ``spacing_s`` between the history frames given
+        differs from every spacing the run was trained with by more than ``tolerance``."""
+        recorded = (self.run_info or {}).get("history_stride_s") or {}
+        if not self.history or not recorded:
+            return None
+        if any(abs(spacing_s / s - 1.0) <= tolerance for s in recorded.values() if s > 0):
+            return None
+        msg = (f"history frames are {spacing_s:g} s apart; the run was trained with "
+               f"{recorded} s between history frames: give frames at the trained spacing")
+        warnings.warn(msg, UserWarning, stacklevel=2)
+        return msg
+
     def step(
         self,
         current_image: ImageInput,
         goal_image: ImageInput | None = None,
         goal_xy: Sequence[float] | np.ndarray | None = None,
         history: Sequence[ImageInput] = (),
+        history_spacing_s: float | None = None,
     ) -> PolicyOutput:
         """One control step: camera frames in, waypoints or a stop signal out.
 
@@ -293,6 +312,10 @@ class Policy:
         """
         t0 = self._now()
         notes: list[str] = []
+        if history_spacing_s is not None and history:
+            spacing_note = self.check_history_spacing(history_spacing_s)
+            if spacing_note:
+                notes.append(spacing_note)
         modality = modality_of(goal_image is not None, goal_xy is not None)
         current = as_frame("current_image", current_image)
         past = [as_frame(f"history[{k}]", img) for k, img in enumerate(history)]

@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 from gemnav_data.framestore import write_json_atomic
 from gemnav_model import config as configmod
+from gemnav_model import splitcheck
 from gemnav_model.checkpoint import (
     STATE_FILE,
     latest_checkpoint,
@@ -178,6 +179,7 @@ def prepare(
             )
         init_info = check_compatible(init_dir, base_fp, token_map)
         read_adapter_config(init_dir)
+    splitcheck.check_manifests(manifests, init_info, init_dir)
     inputs = run_inputs(cfg.model, base_fp, manifests)
     out = prepare_run_dir(cfg, inputs, resume, overwrite, main=d.main)
     return Prepared(
@@ -442,4 +444,5 @@ def run_info(prep: Prepared, n_trainable: int) -> dict[str, Any]:
             "trainable_params": n_trainable,
         },
         "steps": cfg.steps,
+        **splitcheck.run_record(prep.manifests),
     }

@@ -96,6 +96,32 @@ def test_single_group_split_gets_no_negatives_and_is_counted() -> None:
 
 @FAST
 @given(seed=st.integers(0, 1000))
+def test_negatives_keep_to_the_rows_robot_and_camera(seed: int) -> None:
+    # train: spot bags a, b, c and jackal bags d, e; val: spot f, g and one jackal bag h.
+    groups = ["a", "b", "c", "d", "e", "f", "g", "h"]
+    kinds = ["spot|/img"] * 3 + ["jackal|/cam"] * 2 + ["spot|/img"] * 2 + ["jackal|/cam"]
+    z = [np.arange(20, dtype=float)] * 8
+    p = sampling.make_poses([f"t{i}" for i in range(8)], groups, z, z, z, kinds=kinds)
+    traj_split = np.array([0, 0, 0, 0, 0, 1, 1, 1], np.int8)
+    rng = np.random.default_rng(seed)
+    n = 4000
+    traj = rng.integers(0, 8, n)
+    neg = augment.cross_trajectory_negatives(
+        p, traj, rng.integers(0, 20, n), np.full(n, 6, np.int8), np.ones(n, bool), traj_split,
+        0.5, np.random.default_rng(seed))
+    k = np.array(kinds)
+    rows = np.flatnonzero(neg.is_negative)
+    cross = k[neg.goal_traj[rows]] != k[traj[rows]]
+    # Only the val jackal bag h has no other bag of its kind in its split: its negatives (and
+    # only those) fall back to another kind, and they are counted.
+    assert (cross == (traj[rows] == 7)).all()
+    assert neg.fallback == int(cross.sum()) > 0
+    assert (np.array(groups)[neg.goal_traj[rows]] != np.array(groups)[traj[rows]]).all()
+    assert (traj_split[neg.goal_traj[rows]] == traj_split[traj[rows]]).all()
+
+
+@FAST
+@given(seed=st.integers(0, 1000))
 def test_mirror_is_an_involution_that_negates_y_and_yaw(seed: int) -> None:
     rng = np.random.default_rng(seed)
     wp, xy = rng.normal(size=(50, 16)), rng.normal(size=(50, 2))

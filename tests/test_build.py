@@ -44,16 +44,15 @@ def test_manifest_content_and_counts(store: Path, tmp_path: Path) -> None:
     assert c["rows"] == len(df) and c["flips"] == df["flip"].sum() == len(df) // 2
     assert c["stop_rows"] == (df["target"] == "goal_reached").sum() > 0
     assert c["negatives"] == (df["target"] == "goal_unreachable").sum() > 0
-    assert c["candidates"] == c["frames"] == 12 * 400
-    assert (
-        c["candidates"]
-        - c["dropped_short_horizon"]
-        - c["dropped_redraw_exhausted"]
-        - c["dropped_behind"]
-        - c["dropped_rotation"]
-    ) * 2 == c["rows"]
+    # stride = sigma = 4 by default: a candidate every 4th frame.
+    assert c["frames"] == 12 * 400 and c["candidates"] == 12 * 100
+    assert meta["config"]["stride"] == 4
+    drops = sum(v for k, v in c.items() if k.startswith("dropped_"))
+    assert (c["candidates"] - drops) * 2 == c["rows"]
     assert sum(s["rows"] for s in c["per_split"].values()) == len(df)
-    assert c["per_split"]["val"]["eval_subset"] == df["eval_subset"].sum() == 500
+    val_samples = c["per_split"]["val"]["rows"] // 2          # flip twins are one sample
+    assert c["per_split"]["val"]["eval_subset"] == df["eval_subset"].sum() == min(500,
+                                                                                val_samples)
     assert set(df["split"]) == {"train", "val"}
     assert all(len(h) == 2 for h in df["history"])
     # sample_id follows (traj_id, t, flip): stable for the same inputs.
@@ -103,7 +102,7 @@ def test_bad_config_reports_every_problem(
         "--val-frac",
         "-0.1",
         "--stride",
-        "0",
+        "-1",
     )
     err = capsys.readouterr().err
     assert rc == 2

@@ -7,7 +7,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gemnav_data.geometry import quat_to_rpy, rpy_to_quat, wrap_angle
-from gemnav_data.sync import choose_stamps, decimate, interpolate, sort_dedupe
+from gemnav_data.sync import (
+    choose_stamps,
+    choose_stamps_pair,
+    decimate,
+    interpolate,
+    sort_dedupe,
+)
 
 MS = 1_000_000
 
@@ -99,3 +105,19 @@ def test_decimate_property(stamps_ms: list[int], rate_hz: float) -> None:
     nearest = np.abs(t[None, :] - ticks[:, None]).min(axis=1)
     kept = t[keep]
     assert (np.abs(kept[None, :] - ticks[:, None]).min(axis=1) == nearest).all()
+
+
+def test_receive_time_for_both_streams_when_either_falls_back() -> None:
+    img_h, img_r = np.array([100, 200, 300]), np.array([130, 230, 330])
+    pose_h, pose_r = np.array([90, 0, 290]), np.array([95, 195, 295])
+    img, pose, source, n_img, n_pose = choose_stamps_pair(img_h, img_r, pose_h, pose_r)
+    # One pose message without a header stamp: every stamp of BOTH streams is a receive time.
+    assert source == "receive" and (n_img, n_pose) == (0, 1)
+    assert img.tolist() == img_r.tolist() and pose.tolist() == pose_r.tolist()
+    img, pose, source, n_img, n_pose = choose_stamps_pair(np.array([0, 200, 300]), img_r,
+                                                          np.array([90, 190]), pose_r[:2])
+    assert source == "receive" and (n_img, n_pose) == (1, 0)
+    assert pose.tolist() == [95, 195]
+    img, pose, source, _, _ = choose_stamps_pair(img_h, img_r, np.array([90, 190, 290]), pose_r)
+    assert source == "header" and img.tolist() == img_h.tolist()
+    assert pose.tolist() == [90, 190, 290]

@@ -72,6 +72,7 @@ def edit(manifest: Path, tmp_path: Path, column: str, fn: Callable[[Any], Any]) 
     else:
         i = tab.schema.get_field_index(column)
         tab = tab.set_column(i, column, fn(tab.column(column).combine_chunks()))
+    tmp_path.mkdir(parents=True, exist_ok=True)
     out = tmp_path / "edited.parquet"
     pq.write_table(tab.replace_schema_metadata({META_KEY: meta}), out)
     return out
@@ -109,7 +110,10 @@ def test_edited_goal_t_fails_goal_checks(manifest: Path, store: Path, tmp_path: 
         return pa.array(g)
 
     bad = failed(edit(manifest, tmp_path, "goal_t", change), store)
-    assert "goal_geometry" in bad and "flip_twins" in bad
+    assert "pos_goal_t" in bad and "flip_twins" in bad
+    both = edit(edit(manifest, tmp_path, "goal_t", change), tmp_path / "b", "pos_goal_t", change)
+    bad = failed(both, store)
+    assert "goal_geometry" in bad and "flip_twins" in bad and "pos_goal_t" not in bad
 
 
 def test_goal_t_moved_with_its_geometry_fails_distance_rule(
@@ -141,6 +145,8 @@ def test_goal_t_moved_with_its_geometry_fails_distance_rule(
     meta = tab.schema.metadata[META_KEY]
     for name, arr in (
         ("goal_t", pa.array(g.astype(np.int32))),
+        ("pos_goal_t", pa.array(np.where(np.isin(np.arange(len(g)), rows), g,
+                                         df["pos_goal_t"].to_numpy()).astype(np.int32))),
         (
             "goal_xy",
             pa.FixedSizeListArray.from_arrays(pa.array(gx.astype(np.float32).reshape(-1)), 2),

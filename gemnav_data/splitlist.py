@@ -1,0 +1,61 @@
+"""``gemnav-data split``: write a stratified val list, the way a lab publishes and pins a split.
+
+    gemnav-data split --frames FRAMES/scand --val-frac 0.1 [--split-seed 0] --out val.txt
+
+One source group a line, sorted; ``#`` comment lines record the seed, the fraction, the store
+fingerprint and the val groups per robot. Every robot with two or more bags gets at least one
+bag in val and one in train (``splits.stratified_val``). ``gemnav-data build --val-groups
+val.txt`` then puts exactly those groups in val; every recipe of one chain should name the
+same list.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from gemnav_data import splits
+from gemnav_data.errors import GemNavDataError
+from gemnav_data.framestore import open_store, write_atomic
+
+
+def val_list_text(robot_of_group: dict[str, str], split_seed: int, val_frac: float,
+                  fingerprint: str, corpus: str) -> tuple[str, list[str]]:
+    """The file's text and its val groups."""
+    val = splits.stratified_val(robot_of_group, split_seed, val_frac)
+    lines = [f"# gemnav-data split: corpus {corpus}, split_seed {split_seed}, "
+             f"val_frac {val_frac}, frame store {fingerprint}",
+             f"# split fingerprint {splits.split_fingerprint(val)}"]
+    for robot in sorted(set(robot_of_group.values())):
+        mine = [g for g, r in robot_of_group.items() if r == robot]
+        n_val = sum(g in val for g in mine)
+        lines.append(f"# robot {robot}: {n_val} of {len(mine)} bags in val")
+    return "\n".join([*lines, *val]) + "\n", val
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--frames", required=True, help="frame store folder FRAMES/<corpus>")
+    p.add_argument("--val-frac", type=float, required=True,
+                   help="share of each robot's source groups put in val")
+    p.add_argument("--split-seed", type=int, default=0, help="hash seed (default 0)")
+    p.add_argument("--out", required=True, help="val list file to write")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not 0.0 <= args.val_frac <= 1.0:
+        raise GemNavDataError(f"--val-frac must be in [0, 1], got {args.val_frac}")
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise GemNavDataError(f"{out}: already exists; pass --overwrite to replace it")
+    if not out.parent.is_dir():
+        raise GemNavDataError(f"{out.parent}: output folder does not exist; create it first")
+    store = open_store(args.frames)
+    robot_of = {str(g): str(r) for g, r in zip(store.index["source_group"],
+                                               store.index["robot"], strict=True)}
+    text, val = val_list_text(robot_of, args.split_seed, args.val_frac, store.fingerprint(),
+                              store.corpus)
+    write_atomic(out, lambda tmp: Path(tmp).write_text(text))
+    print(f"wrote {out}: {len(val)} of {len(robot_of)} source groups in val "
+          f"(fingerprint {splits.split_fingerprint(val)})")
+    return 0
