@@ -1,9 +1,12 @@
 """``gemnav-data inspect MANIFEST``: a summary a person reads in ten seconds.
 
-Rows by split x modality x target, what each filter dropped, goal-distance and waypoint-extent
-statistics, trajectories per split, the build config. ``--json`` prints the same facts for
-machines; ``--plot PNG`` draws a goal-distance histogram, a body-frame waypoint scatter and a few
-sample cards (current image, goal image, waypoints from above).
+Rows by split x modality x target, the split (rule, fingerprint, val groups and robots), what
+each rule dropped (per reason) and the stop-candidate pool, standing rows and negative
+fallbacks, the goal-distance histogram, frame timing (sigma and history stride in seconds),
+goal-distance and waypoint-extent statistics, trajectories per split, the build config.
+``--json`` prints the same facts for machines; ``--plot PNG`` draws a goal-distance histogram,
+a body-frame waypoint scatter and a few sample cards (current image, goal image, waypoints
+from above).
 """
 
 from __future__ import annotations
@@ -22,8 +25,10 @@ from gemnav_data.framestore import write_atomic
 from gemnav_data.manifest import MODALITIES, MODALITY_NAMES, TARGETS, read_manifest
 
 SPLITS = ("train", "val")
-CONFIG_KEYS = ("sampler", "history", "mix", "seed", "val_frac", "flip", "neg_frac", "stop_frac",
-               "stride", "sigma_frames", "d_min_m", "d_max_m", "goal_radius_m", "val_only")
+CONFIG_KEYS = ("sampler", "far_goal", "history", "history_stride", "mix", "seed", "split_seed",
+               "val_frac", "val_groups", "flip", "neg_frac", "stop_frac", "stride",
+               "sigma_frames", "rate_hz", "d_min_m", "d_max_m", "goal_radius_m",
+               "standing_keep", "val_only")
 
 
 def _stats(values: np.ndarray) -> dict[str, float | int]:
@@ -82,7 +87,13 @@ def summarize(path: str | Path) -> dict[str, Any]:
         "per_split": per_split,
         "dropped": dropped,
         "counts": {k: counts[k] for k in ("candidates", "stop_rows", "negatives", "flips",
-                                           "redraws") if k in counts},
+                                           "redraws", "standing_rows", "negatives_fallback",
+                                           "negatives_impossible") if k in counts},
+        "stop_pool": counts.get("stop_pool", {}),
+        "stop_short": counts.get("stop_short", {}),
+        "split": meta.get("split", {}),
+        "timing": meta.get("timing", {}),
+        "goal_dist_hist_m": counts.get("goal_dist_hist_m", {}),
         "goal_dist_m": {t: _stats(df.loc[df["target"] == t, "goal_dist_m"].to_numpy(np.float64))
                         for t in TARGETS},
         "waypoint_extent_m": {
@@ -122,6 +133,35 @@ def render_text(info: dict[str, Any]) -> str:
         lines.append("dropped: " + ", ".join(f"{k} {v}" for k, v in info["dropped"].items()))
     if info["counts"]:
         lines.append("counts:  " + ", ".join(f"{k} {v}" for k, v in info["counts"].items()))
+    if info["stop_pool"]:
+        lines.append("stop candidates: " + ", ".join(f"{k} {v}" for k, v in
+                                                     info["stop_pool"].items())
+                     + (f"; short of stop_frac: {info['stop_short']}" if info["stop_short"]
+                        else ""))
+    sp = info["split"]
+    if sp:
+        lines.append(f"split: rule {sp.get('rule')}, fingerprint {sp.get('fingerprint')}, "
+                     f"split_seed {sp.get('split_seed')}, {len(sp.get('val_groups', []))} val "
+                     f"groups (robots {', '.join(sp.get('val_robots', [])) or '-'}): "
+                     + " ".join(sp.get("val_groups", [])[:8])
+                     + (" ..." if len(sp.get("val_groups", [])) > 8 else ""))
+    tm = info["timing"]
+    if tm:
+        lines.append(f"timing: rate {tm.get('rate_hz')} Hz, sigma {tm.get('sigma_frames')} "
+                     f"frames = {tm.get('sigma_s')} s (waypoints at {tm.get('waypoint_times')}), "
+                     f"history stride {tm.get('history_stride_frames')} frames = "
+                     f"{tm.get('history_stride_s')} s (median in the store "
+                     f"{tm.get('history_stride_s_median')}), "
+                     f"{tm.get('rate_mismatch_trajectories')} trajectories off the rate by > 5%")
+    hist = info["goal_dist_hist_m"]
+    if hist:
+        edges = hist["edges"]
+        for target in ("trajectory", "goal_reached"):
+            counts_t = hist.get(target, [])
+            total = max(sum(counts_t), 1)
+            lines.append(f"goal distance histogram, {target} rows (1 m bins from "
+                         f"{edges[0]:g} m): " + " ".join(str(c) for c in counts_t)
+                         + f"  (0-2 m: {sum(counts_t[:2]) / total:.1%})")
     lines.append("")
     lines.append("goal distance (m)")
     for t, s in info["goal_dist_m"].items():
