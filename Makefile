@@ -80,9 +80,14 @@ $(SCAND_VAL): | $(SCAND_FRAMES)/scand/index.parquet
 $(MANIFESTS)/scand_%.parquet: recipes/manifests/scand_%.toml $(SCAND_FRAMES)/scand/index.parquet | $(SCAND_VAL)
 	@mkdir -p $(MANIFESTS)
 	$(BIN)/gemnav-data build --recipe $< --frames $(SCAND_FRAMES)/scand --val-groups $(SCAND_VAL) --out $@ --overwrite --quiet
-$(MANIFESTS)/tokenwalker_%.parquet: recipes/manifests/tokenwalker_%.toml $(TW_FRAMES)/tokenwalker/index.parquet
+# TokenWalker is val-only except in the _train recipe, whose split comes from the same kind of
+# pinned list.
+TW_VAL ?= $(TW_FRAMES)/tokenwalker_val_groups.txt
+$(TW_VAL): | $(TW_FRAMES)/tokenwalker/index.parquet
+	$(BIN)/gemnav-data split --frames $(TW_FRAMES)/tokenwalker --val-frac 0.1 --out $@
+$(MANIFESTS)/tokenwalker_%.parquet: recipes/manifests/tokenwalker_%.toml $(TW_FRAMES)/tokenwalker/index.parquet | $(TW_VAL)
 	@mkdir -p $(MANIFESTS)
-	$(BIN)/gemnav-data build --recipe $< --frames $(TW_FRAMES)/tokenwalker --out $@ --overwrite --quiet
+	$(BIN)/gemnav-data build --recipe $< --frames $(TW_FRAMES)/tokenwalker --val-groups $(TW_VAL) --out $@ --overwrite --quiet
 manifests: $(SCAND_OUT) $(TW_OUT)
 	@echo "manifests in $(MANIFESTS)/ (frame stores: $(SCAND_FRAMES)/scand, $(TW_FRAMES)/tokenwalker)"
 	@$(BIN)/gemnav-data inspect $(MANIFESTS)/scand_d_h0_m111.parquet

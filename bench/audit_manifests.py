@@ -23,7 +23,7 @@ import pyarrow.parquet as pq
 def load_store(frames: Path) -> tuple[pd.DataFrame, dict[str, pd.DataFrame]]:
     index = pd.read_parquet(frames / "index.parquet")
     poses = {tid: pq.read_table(frames / tid / "poses.parquet",
-                                columns=["frame", "stamp_ns", "x_m", "y_m"]).to_pandas()
+                                columns=["frame", "stamp_ns", "x_m", "y_m", "yaw_rad"]).to_pandas()
              for tid in index["traj_id"]}
     return index, poses
 
@@ -86,6 +86,25 @@ def audit(path: Path, index: pd.DataFrame, poses: dict[str, pd.DataFrame]) -> di
     spans = np.array([(st[tid][min(i + sigma, n_of[tid] - 1)] - st[tid][i]) / 1e6
                       for tid, i in zip(traj["traj_id"], traj["t"], strict=True)])
     out["sigma_span_ms"] = f"{spans.min():.0f}-{spans.max():.0f}" if len(spans) else "-"
+    # Waypoint timing: stored waypoints against the poses interpolated at the exact times
+    # stamp(t) + k * sigma / rate (np.interp), in metres.
+    rate = float(cfg.get("rate_hz") or index["rate_hz"].iloc[0])     # old manifests: the index
+    errs = []
+    for tid, t, wp in zip(traj["traj_id"], traj["t"], traj["waypoints"], strict=True):
+        if wp is None:
+            continue
+        s_, p_ = st[tid], poses[tid]
+        times = s_[t] + np.round(np.arange(1, 9) * sigma * 1e9 / rate)
+        if times[-1] > s_[-1]:
+            continue
+        gx = np.interp(times, s_, p_["x_m"].to_numpy()) - xy[tid][t, 0]
+        gy = np.interp(times, s_, p_["y_m"].to_numpy()) - xy[tid][t, 1]
+        yaw = float(p_["yaw_rad"].iloc[t]) if "yaw_rad" in p_ else 0.0
+        c, sn = np.cos(yaw), np.sin(yaw)
+        w = np.asarray(wp, dtype=np.float64)
+        errs.append(np.hypot(w[0::2] - (c * gx + sn * gy), w[1::2] - (c * gy - sn * gx)).max())
+    out["wp_err_vs_exact_time_m"] = (f"max {max(errs):.3f} mean {np.mean(errs):.4f}"
+                                     if errs else "-")
     counts = meta.get("counts", {})
     out["split_fp"] = meta.get("split", {}).get("fingerprint", "-")
     out["neg_fallbacks"] = counts.get("negatives_fallback", "-")

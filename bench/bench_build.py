@@ -5,7 +5,9 @@
 Writes a synthetic store (124 walking trajectories with stops, >= 300k frames at 20 Hz, in a
 temporary folder), then measures, each in a fresh subprocess: reading every pose table (the
 same reader the build uses), the full build (distance sampler, h = 0, mix 1,1,1, flip,
-negatives) and validate. Peak RSS is each child's own ru_maxrss (os.wait4).
+negatives, stride = sigma, far_goal drop: the recipes' defaults), the same build with stride 1
+(every frame a candidate: the heaviest setting) and validate. Peak RSS is each child's own
+ru_maxrss (os.wait4).
 Targets: build <= 20 s, < 2 GB, <= 5x the pose-read time.
 """
 
@@ -34,7 +36,7 @@ READ_ONLY = (
 
 def in_process_stages(store: Path, out: Path) -> dict[str, float]:
     """Seconds per build stage, in this process (imports already done)."""
-    from gemnav_data import build
+    from gemnav_data import build, selection
     from gemnav_data.framestore import open_store
     from gemnav_data.manifest import write_manifest
     marks = [("open store + config", time.perf_counter())]
@@ -42,10 +44,12 @@ def in_process_stages(store: Path, out: Path) -> dict[str, float]:
     cfg = build.resolve_config(build.BuildConfig(), st)
     marks.append(("read poses", time.perf_counter()))
     poses = build.load_poses(st)
-    marks.append(("sample + filter", time.perf_counter()))
-    rows, counts = build.sample_rows(poses, cfg)
-    marks.append(("splits, mix, negatives, flips, eval", time.perf_counter()))
-    rows = build.augment_rows(poses, rows, cfg, counts)
+    marks.append(("splits", time.perf_counter()))
+    traj_split, _, _ = build.assign_splits(poses, st, cfg)
+    marks.append(("sample + filter + stop share", time.perf_counter()))
+    rows, counts = selection.sample_rows(poses, cfg, traj_split)
+    marks.append(("mix, negatives, flips, eval", time.perf_counter()))
+    rows = build.augment_rows(poses, rows, cfg, counts, traj_split)
     marks.append(("arrow table", time.perf_counter()))
     table = build.to_table(poses, rows, cfg)
     marks.append(("write parquet", time.perf_counter()))
@@ -100,6 +104,9 @@ def main() -> None:
         cli = [sys.executable, "-m", "gemnav_data.cli"]
         build_wall, build_rss, build_out = child(
             [*cli, "build", "--frames", str(store), "--out", str(out), "--overwrite"])
+        s1_wall, s1_rss, s1_out = child(
+            [*cli, "build", "--frames", str(store), "--out", str(work / "stride1.parquet"),
+             "--overwrite", "--stride", "1"])
         val_wall, val_rss, _ = child([*cli, "validate", str(out), "--frames", str(store),
                                          "--poses-only"])
         rows = int(build_out.split(": ")[1].split()[0])
@@ -111,6 +118,9 @@ def main() -> None:
         print(f"{'  of which imports':34s} {float(read_imports):8.2f}")
         print(f"{'  of which open + read':34s} {float(read_inproc):8.2f}")
         print(f"{'build (subprocess, CLI)':34s} {build_wall:8.2f} {build_rss:13.0f}")
+        s1_rows = int(s1_out.split(": ")[1].split()[0])
+        print(f"{'build --stride 1 (subprocess)':34s} {s1_wall:8.2f} {s1_rss:13.0f}"
+              f"   ({s1_rows} rows)")
         print(f"{'validate (subprocess, CLI)':34s} {val_wall:8.2f} {val_rss:13.0f}")
         stages = in_process_stages(store, work / "inproc.parquet")
         for name, sec in stages.items():

@@ -107,8 +107,10 @@ def decimate(stamp_ns: I64, rate_hz: float) -> NDArray[np.bool_]:
 
     The grid starts at the first stamp. A camera faster than the rate keeps ``rate_hz`` frames
     per second on average (a 30.9 Hz Jackal camera keeps 20 of every 30.9 frames, not every
-    other one, which a minimum-spacing rule would give), so ``sigma_frames`` means the same
-    time span on every robot; a camera slower than the rate keeps every frame.
+    other one as keeping a frame only when a full period has passed would), so ``sigma_frames``
+    spans the same time on every robot on average; single steps are uneven (a 25 Hz camera
+    gives 40 and 80 ms), which is why waypoints are placed at exact times (sampling.py). A
+    camera slower than the rate keeps every frame.
     """
     stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
     keep = np.zeros(len(stamp_ns), dtype=bool)
