@@ -36,7 +36,7 @@ READ_ONLY = (
 
 def in_process_stages(store: Path, out: Path) -> dict[str, float]:
     """Seconds per build stage, in this process (imports already done)."""
-    from gemnav_data import build, selection
+    from gemnav_data import build, selection, splitlist
     from gemnav_data.framestore import open_store
     from gemnav_data.manifest import write_manifest
     marks = [("open store + config", time.perf_counter())]
@@ -45,7 +45,8 @@ def in_process_stages(store: Path, out: Path) -> dict[str, float]:
     marks.append(("read poses", time.perf_counter()))
     poses = build.load_poses(st)
     marks.append(("splits", time.perf_counter()))
-    traj_split, _, _ = build.assign_splits(poses, st, cfg)
+    traj_split, _, _ = splitlist.assign_splits(poses, st, cfg.val_groups, cfg.split_seed,
+                                               cfg.val_frac, bool(cfg.val_only))
     marks.append(("sample + filter + stop share", time.perf_counter()))
     rows, counts = selection.sample_rows(poses, cfg, traj_split)
     marks.append(("mix, negatives, flips, eval", time.perf_counter()))

@@ -24,7 +24,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from gemnav_data import augment, sampling, selection, splits
+from gemnav_data import augment, sampling, selection, splitlist, splits
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.framestore import POSES_FILE, FrameStore, open_store
 from gemnav_data.manifest import (
@@ -187,7 +187,11 @@ def load_poses(store: FrameStore) -> sampling.Poses:
         xs.append(tab.column("x_m").to_numpy())
         ys.append(tab.column("y_m").to_numpy())
         yaws.append(tab.column("yaw_rad").to_numpy())
-        stamps.append(tab.column("stamp_ns").to_numpy())
+        stamp = tab.column("stamp_ns").to_numpy()
+        if stamp.size > 1 and not (np.diff(stamp) > 0).all():
+            raise GemNavDataError(f"{path}: stamp_ns not strictly increasing; the store is "
+                                  "damaged, rerun extract with --overwrite")
+        stamps.append(stamp)
     topic = index["image_topic"] if "image_topic" in index.columns else [""] * len(index)
     kinds = [f"{r}|{tp}" for r, tp in zip(index["robot"], topic, strict=True)]
     return sampling.make_poses(list(index["traj_id"]), [str(g) for g in index["source_group"]],
@@ -199,31 +203,6 @@ def _interleave(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out = np.empty((2 * len(a), *a.shape[1:]), dtype=a.dtype)
     out[0::2], out[1::2] = a, b
     return out
-
-
-def assign_splits(poses: sampling.Poses, store: FrameStore,
-                  cfg: BuildConfig) -> tuple[np.ndarray, dict[str, Any], list[str]]:
-    """Split code per trajectory, the metadata ``split`` block and the warnings to print."""
-    val_list = (splits.read_val_list(cfg.val_groups, poses.groups) if cfg.val_groups else None)
-    split_of = splits.assign_groups(poses.groups, cfg.split_seed, cfg.val_frac,
-                                    bool(cfg.val_only), val_list)
-    traj_split = np.array([split_of[g] for g in poses.groups], dtype=np.int8)
-    robot_of = {str(g): str(r) for g, r in zip(store.index["source_group"],
-                                               store.index["robot"], strict=True)}
-    val = sorted(g for g, c in split_of.items() if c == splits.VAL)
-    rule = "val_only" if cfg.val_only else ("list" if val_list is not None else "hash")
-    block = {"rule": rule, "split_seed": cfg.split_seed, "val_frac": cfg.val_frac,
-             "val_groups": val, "train_groups": sorted(set(split_of) - set(val)),
-             "fingerprint": splits.split_fingerprint(val),
-             "val_robots": sorted({robot_of.get(g, "") for g in val})}
-    problems = splits.split_warnings(split_of, robot_of, bool(cfg.val_only))
-    warnings = []
-    if problems:
-        warnings.append(
-            f"split (rule {rule}, split_seed {cfg.split_seed}): {'; '.join(problems)}; pin a "
-            "stratified split with `gemnav-data split --frames FRAMES --val-frac X --out "
-            "val.txt` and build with --val-groups val.txt")
-    return traj_split, block, warnings
 
 
 def augment_rows(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildConfig,
@@ -319,35 +298,11 @@ def to_table(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildConfi
     return pa.table(cols)
 
 
-def timing(poses: sampling.Poses, cfg: BuildConfig) -> dict[str, Any]:
-    """Frame timing facts for the metadata: rate, sigma and history stride in seconds, and the
-    trajectories whose mean frame rate differs from rate_hz by more than RATE_MISMATCH."""
-    rates = sampling.mean_rate_hz(poses)
-    off = np.abs(rates / cfg.rate_hz - 1.0) > RATE_MISMATCH
-    gaps = np.diff(poses.stamp_ns) / 1e9
-    same = np.ones(gaps.size, dtype=bool)
-    same[poses.starts[1:] - 1] = False                   # steps between trajectories
-    d = cfg.history_stride
-    hist = (poses.stamp_ns[d:] - poses.stamp_ns[:-d]) / 1e9 if poses.x_m.size > d else gaps[:0]
-    within = np.ones(hist.size, dtype=bool)
-    for s in poses.starts[1:]:                           # pairs that straddle two trajectories
-        within[max(s - d, 0):s] = False
-    return {
-        "rate_hz": cfg.rate_hz, "sigma_frames": cfg.sigma_frames,
-        "sigma_s": cfg.sigma_frames / cfg.rate_hz, "waypoint_times": "exact (interpolated)",
-        "history_stride_frames": d, "history_stride_s": d / cfg.rate_hz,
-        "history_stride_s_median": float(np.median(hist[within])) if within.any() else None,
-        "frame_gap_s_median": float(np.median(gaps[same])) if same.any() else None,
-        "rate_mismatch_trajectories": int(np.count_nonzero(off)),
-        "_rate_mismatch_examples": [f"{poses.traj_ids[i]} ({rates[i]:.2f} Hz)"
-                                    for i in np.flatnonzero(off)[:3]],
-    }
-
-
 def build(store: FrameStore, cfg: BuildConfig) -> tuple[pa.Table, dict[str, Any]]:
     """Resolved config in, manifest table and its metadata out (no file written)."""
     poses = load_poses(store)
-    traj_split, split_block, split_warnings = assign_splits(poses, store, cfg)
+    traj_split, split_block, split_warnings = splitlist.assign_splits(
+        poses, store, cfg.val_groups, cfg.split_seed, cfg.val_frac, bool(cfg.val_only))
     rows, counts = selection.sample_rows(poses, cfg, traj_split)
     if rows["t"].size == 0:
         raise GemNavDataError(
@@ -359,7 +314,8 @@ def build(store: FrameStore, cfg: BuildConfig) -> tuple[pa.Table, dict[str, Any]
             "record longer trajectories or lower --sigma / --d-max"
         )
     rows = augment_rows(poses, rows, cfg, counts, traj_split)
-    time_facts = timing(poses, cfg)
+    time_facts = sampling.timing_facts(poses, cfg.rate_hz, cfg.sigma_frames, cfg.history_stride,
+                                       RATE_MISMATCH)
     counts["_split_warnings"] = split_warnings
     counts["_timing"] = time_facts
     meta = {"config": asdict(cfg), "frame_store": {"corpus": store.corpus,

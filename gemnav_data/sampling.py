@@ -35,6 +35,7 @@ early when the bounding box of the rest of its trajectory lies within the thresh
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -233,6 +234,32 @@ def mean_rate_hz(poses: Poses) -> F64:
     dur = (poses.stamp_ns[poses.last] - poses.stamp_ns[poses.starts]) / 1e9
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(dur > 0, (poses.n_frames - 1) / np.where(dur > 0, dur, 1.0), np.nan)
+
+
+def timing_facts(poses: Poses, rate_hz: float, sigma: int, history_stride: int,
+                 mismatch: float) -> dict[str, Any]:
+    """Frame timing facts for the metadata: rate, sigma and history stride in seconds, and the
+    trajectories whose mean frame rate differs from ``rate_hz`` by more than ``mismatch``."""
+    rates = mean_rate_hz(poses)
+    off = np.abs(rates / rate_hz - 1.0) > mismatch
+    gaps = np.diff(poses.stamp_ns) / 1e9
+    same = np.ones(gaps.size, dtype=bool)
+    same[poses.starts[1:] - 1] = False                   # steps between trajectories
+    d = history_stride
+    hist = (poses.stamp_ns[d:] - poses.stamp_ns[:-d]) / 1e9 if poses.x_m.size > d else gaps[:0]
+    within = np.ones(hist.size, dtype=bool)
+    for s in poses.starts[1:]:                           # pairs that straddle two trajectories
+        within[max(s - d, 0):s] = False
+    return {
+        "rate_hz": rate_hz, "sigma_frames": sigma,
+        "sigma_s": sigma / rate_hz, "waypoint_times": "exact (interpolated)",
+        "history_stride_frames": d, "history_stride_s": d / rate_hz,
+        "history_stride_s_median": float(np.median(hist[within])) if within.any() else None,
+        "frame_gap_s_median": float(np.median(gaps[same])) if same.any() else None,
+        "rate_mismatch_trajectories": int(np.count_nonzero(off)),
+        "_rate_mismatch_examples": [f"{poses.traj_ids[i]} ({rates[i]:.2f} Hz)"
+                                    for i in np.flatnonzero(off)[:3]],
+    }
 
 
 def goal_geometry(poses: Poses, traj: I64, t: I64, goal_traj: I64,

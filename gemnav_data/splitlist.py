@@ -1,4 +1,6 @@
-"""``gemnav-data split``: write a stratified val list, the way a lab publishes and pins a split.
+"""Splits at the edges: ``gemnav-data split`` writes a stratified val list (the way a lab
+publishes and pins a split), and ``assign_splits`` gives a build its split from the rule or a
+list (the rules themselves are in splits.py).
 
     gemnav-data split --frames FRAMES/scand --val-frac 0.1 [--split-seed 0] --out val.txt
 
@@ -13,10 +15,14 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from gemnav_data import splits
 from gemnav_data.errors import GemNavDataError
-from gemnav_data.framestore import open_store, write_atomic
+from gemnav_data.framestore import FrameStore, open_store, write_atomic
+from gemnav_data.sampling import Poses
 
 
 def val_list_text(robot_of_group: dict[str, str], split_seed: int, val_frac: float,
@@ -31,6 +37,31 @@ def val_list_text(robot_of_group: dict[str, str], split_seed: int, val_frac: flo
         n_val = sum(g in val for g in mine)
         lines.append(f"# robot {robot}: {n_val} of {len(mine)} bags in val")
     return "\n".join([*lines, *val]) + "\n", val
+
+
+def assign_splits(poses: Poses, store: FrameStore, val_groups: str, split_seed: int,
+                  val_frac: float, val_only: bool) -> tuple[np.ndarray, dict[str, Any], list[str]]:
+    """The build's split: code per trajectory, the metadata ``split`` block and the warnings
+    to print (``val_groups``: a val list file, "" for the hash rule)."""
+    val_list = splits.read_val_list(val_groups, poses.groups) if val_groups else None
+    split_of = splits.assign_groups(poses.groups, split_seed, val_frac, val_only, val_list)
+    traj_split = np.array([split_of[g] for g in poses.groups], dtype=np.int8)
+    robot_of = {str(g): str(r) for g, r in zip(store.index["source_group"],
+                                               store.index["robot"], strict=True)}
+    val = sorted(g for g, c in split_of.items() if c == splits.VAL)
+    rule = "val_only" if val_only else ("list" if val_list is not None else "hash")
+    block = {"rule": rule, "split_seed": split_seed, "val_frac": val_frac,
+             "val_groups": val, "train_groups": sorted(set(split_of) - set(val)),
+             "fingerprint": splits.split_fingerprint(val),
+             "val_robots": sorted({robot_of.get(g, "") for g in val})}
+    problems = splits.split_warnings(split_of, robot_of, bool(val_only))
+    warnings = []
+    if problems:
+        warnings.append(
+            f"split (rule {rule}, split_seed {split_seed}): {'; '.join(problems)}; pin a "
+            "stratified split with `gemnav-data split --frames FRAMES --val-frac X --out "
+            "val.txt` and build with --val-groups val.txt")
+    return traj_split, block, warnings
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -374,3 +374,17 @@ def test_goal_inside_the_radius_and_standing_edits_fail(manifest: Path, store: P
     _, meta = load(manifest)
     meta["config"]["standing_keep"] = 0.0     # standing rows present although dropped
     assert "standing" in failed(rewrite(manifest, tmp_path / "b.parquet", meta=meta), store)
+
+
+def test_a_store_with_unordered_stamps_is_refused(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    root = two_robot_store(tmp_path / "scand", ["spot_a", "spot_b"], n_frames=100)
+    path = root / "spot_a_000" / "poses.parquet"
+    tab = pq.read_table(path)
+    stamps = tab.column("stamp_ns").to_numpy().copy()
+    stamps[40] = stamps[39]
+    pq.write_table(tab.set_column(tab.schema.get_field_index("stamp_ns"), "stamp_ns",
+                                  pa.array(stamps)), path)
+    assert main(["build", "--frames", str(root), "--out", str(tmp_path / "m.parquet")]) == 2
+    err = capsys.readouterr().err
+    assert "spot_a_000" in err and "not strictly increasing" in err
