@@ -252,7 +252,7 @@ def timing_facts(poses: Poses, rate_hz: float, sigma: int, history_stride: int,
         within[max(s - d, 0):s] = False
     return {
         "rate_hz": rate_hz, "sigma_frames": sigma,
-        "sigma_s": sigma / rate_hz, "waypoint_times": "exact (interpolated)",
+        "sigma_s": sigma / rate_hz, "waypoint_times": "exact times, interpolated",
         "history_stride_frames": d, "history_stride_s": d / rate_hz,
         "history_stride_s_median": float(np.median(hist[within])) if within.any() else None,
         "frame_gap_s_median": float(np.median(gaps[same])) if same.any() else None,
