@@ -57,7 +57,7 @@ def _frames(n_distinct: int = 6) -> list[bytes]:
 
 
 def generate(bag: Path, size_mb: float) -> dict[str, float]:
-    from gemnav_data.bagwrite import ImageSample, PoseSample, write_recording
+    from gemnav_data.synthetic.bagwrite import ImageSample, PoseSample, write_recording
 
     jpegs = _frames()
     n_img = int(np.ceil(size_mb * 1e6 / np.mean([len(j) for j in jpegs])))

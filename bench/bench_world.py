@@ -17,8 +17,8 @@ import time
 import cv2
 import numpy as np
 
-from gemnav_data.synth import synth_corpus
-from gemnav_data.world import World
+from gemnav_data.synthetic.synth import synth_corpus
+from gemnav_data.synthetic.world import World
 
 SIZES = ((96, 54), (128, 72), (640, 360), (1280, 720))
 

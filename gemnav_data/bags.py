@@ -9,7 +9,7 @@ Containers (``detect_container``):
   (rosbags' AnyReader refuses some plain MCAP profiles) and decoded with rosbags' serde from
   the schema text stored in the file.
 - ``folder``: a folder of JPEG images plus ``poses.csv`` / ``poses.parquet`` (format in
-  :mod:`gemnav_data.bagwrite`).
+  :mod:`gemnav_data.synthetic.bagwrite`).
 
 Message types are registered from the recording's own definitions (custom types included),
 lazily, for the topics actually decoded; a definition-less ROS2 connection falls back to the

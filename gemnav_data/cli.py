@@ -15,7 +15,10 @@ from gemnav_data.errors import GemNavDataError
 
 # command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "synth": ("gemnav_data.synth", "write synthetic SCAND-/TokenWalker-like recordings"),
+    "synth": (
+        "gemnav_data.synthetic.synth",
+        "write synthetic SCAND-/TokenWalker-like recordings",
+    ),
     "extract": ("gemnav_data.extract", "recordings -> frame store of synced images and poses"),
     "build": ("gemnav_data.build", "frame store -> Parquet manifest"),
     "inspect": ("gemnav_data.inspection", "summarise (and plot) a manifest"),

@@ -10,14 +10,14 @@ import cv2
 import numpy as np
 import pytest
 
-from gemnav_data.bagwrite import (
+from gemnav_data.geometry import rpy_to_quat
+from gemnav_data.synthetic.bagwrite import (
     FolderSample,
     ImageSample,
     PoseSample,
     write_image_folder,
     write_recording,
 )
-from gemnav_data.geometry import rpy_to_quat
 
 DATA = Path(__file__).parent / "data"
 T0_NS = 1_700_000_000_000_000_000

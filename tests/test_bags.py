@@ -11,9 +11,9 @@ import pytest
 from conftest import DATA, T0_NS, tiny_jpeg
 
 from gemnav_data.bags import ImageMsg, PoseMsg, detect_container, open_recording
-from gemnav_data.bagwrite import ImageSample, PoseSample
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.profiles import load_profile
+from gemnav_data.synthetic.bagwrite import ImageSample, PoseSample
 
 SCAND = load_profile("scand")
 TURTLES = ["example.bag", "example-lz4.bag", "example-bz2.bag"]
@@ -141,7 +141,7 @@ def test_image_folder_round_trip(make_bag, table: str) -> None:
 
 
 def test_image_folder_with_rpy_columns(tmp_path: Path) -> None:
-    from gemnav_data.bagwrite import FolderSample, write_image_folder
+    from gemnav_data.synthetic.bagwrite import FolderSample, write_image_folder
 
     q = (0.0, 0.0, np.sin(0.3), np.cos(0.3))
     path = write_image_folder(

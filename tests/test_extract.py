@@ -12,10 +12,10 @@ import pandas as pd
 import pytest
 from conftest import DATA, T0_NS, circle, line_with_stop, tiny_jpeg
 
-from gemnav_data.bagwrite import ImageSample
 from gemnav_data.cli import main
 from gemnav_data.framestore import INDEX_COLUMNS, INDEX_FILE, POSES_FILE, REPORT_FILE, open_store
 from gemnav_data.geometry import wrap_angle
+from gemnav_data.synthetic.bagwrite import ImageSample
 
 
 def extract(capsys, *argv: str | Path) -> tuple[int, str]:

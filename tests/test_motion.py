@@ -7,14 +7,14 @@ import pytest
 
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.geometry import wrap_angle
-from gemnav_data.motion import (
+from gemnav_data.synthetic.motion import (
     MIN_FULL_DURATION_S,
     REQUIRED_KINDS,
     MotionConfig,
     Trajectory,
     scripted_motion,
 )
-from gemnav_data.world import World
+from gemnav_data.synthetic.world import World
 
 DURATION_S = 75.0
 

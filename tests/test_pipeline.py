@@ -18,7 +18,7 @@ import pytest
 from gemnav_data.cli import main
 from gemnav_data.inspection import summarize
 from gemnav_data.manifest import read_manifest
-from gemnav_data.synth import synth_corpus
+from gemnav_data.synthetic.synth import synth_corpus
 
 
 @pytest.fixture(scope="module")

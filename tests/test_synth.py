@@ -16,8 +16,8 @@ from rosbags.typesys import Stores, get_typestore
 
 from gemnav_data import cli
 from gemnav_data.errors import GemNavDataError
-from gemnav_data.synth import PROFILES, plan_bag, synth_corpus
-from gemnav_data.world import World, WorldConfig
+from gemnav_data.synthetic.synth import PROFILES, plan_bag, synth_corpus
+from gemnav_data.synthetic.world import World, WorldConfig
 
 W, H = 48, 27
 DURATION_S = 12.0

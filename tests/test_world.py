@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gemnav_data.errors import GemNavDataError
-from gemnav_data.world import World, WorldConfig
+from gemnav_data.synthetic.world import World, WorldConfig
 
 W, H = 128, 72
 

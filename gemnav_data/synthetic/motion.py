@@ -16,7 +16,7 @@ Speed and yaw-rate profiles are raised-cosine ramps and bumps: speed is continuo
 segment boundary and pose is continuous everywhere. The world is the x/y ground plane, yaw CCW
 from +x (docs/DESIGN.md conventions). A planner draws segments from a seeded generator, keeping
 the robot inside a disc (the landmark field) and, given a clearance function (e.g.
-:meth:`gemnav_data.world.World.clearance_m`), away from obstacles.
+:meth:`gemnav_data.synthetic.world.World.clearance_m`), away from obstacles.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """``gemnav-data synth``: synthetic SCAND-/TokenWalker-like recordings, the embedded default.
 
-Each recording is a scripted motion (:mod:`gemnav_data.motion`) through its own procedural
-world (:mod:`gemnav_data.world`), written with the real corpus's topic names and message types
-(:mod:`gemnav_data.bagwrite`):
+Each recording is a scripted motion (:mod:`gemnav_data.synthetic.motion`) through its own
+procedural world (:mod:`gemnav_data.synthetic.world`), written with the real corpus's topic names
+and message types (:mod:`gemnav_data.synthetic.bagwrite`):
 
 - ``scand-spot`` (ROS1 ``.bag``): ``/image_raw/compressed`` at 25 Hz, ``/odom`` at 50 Hz;
 - ``scand-jackal`` (ROS1 ``.bag``): ``/camera/rgb/image_raw/compressed`` at 30.9 Hz,
@@ -35,12 +35,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from gemnav_data.bagwrite import FORMATS, Format, ImageSample, PoseSample, PoseType, write_recording
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.framestore import write_json_atomic
 from gemnav_data.geometry import rpy_to_quat
-from gemnav_data.motion import MotionConfig, Trajectory, scripted_motion
-from gemnav_data.world import Style, World, WorldConfig
+from gemnav_data.synthetic.bagwrite import (
+    FORMATS,
+    Format,
+    ImageSample,
+    PoseSample,
+    PoseType,
+    write_recording,
+)
+from gemnav_data.synthetic.motion import MotionConfig, Trajectory, scripted_motion
+from gemnav_data.synthetic.world import Style, World, WorldConfig
 
 JPEG_QUALITY = 90
 # Recordings start at a fixed ROS time (the SCAND collection week, Nov 2021), one hour apart.
