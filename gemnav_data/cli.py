@@ -3,6 +3,10 @@
 Each command lives in its own module exposing ``add_arguments(parser)`` and
 ``run(args) -> int`` (the exit status). Modules are imported only when their command runs,
 so ``gemnav-data --help`` is instant and needs nothing heavy.
+
+Exit status of every command: 0 done, 1 runtime failure (a write failed, the output is busy,
+some recordings were skipped), 2 usage error (a bad flag, setting, input or output path),
+130 interrupted. Errors are one line on stderr, never a traceback.
 """
 
 from __future__ import annotations
@@ -11,7 +15,7 @@ import argparse
 import importlib
 import sys
 
-from gemnav_data.errors import GemNavDataError
+from gemnav_data.errors import EXIT_INTERRUPTED, EXIT_RUNTIME, GemNavDataError
 
 # command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -44,10 +48,15 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.run(args))
     except GemNavDataError as exc:
         print(f"gemnav-data {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_status
+    except OSError as exc:  # an I/O failure no module turned into a message: still one line
+        print(f"gemnav-data {args.command}: error: {exc.filename or ''}: "
+              f"{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_RUNTIME
     except KeyboardInterrupt:
-        print(f"gemnav-data {args.command}: interrupted", file=sys.stderr)
-        return 130
+        print(f"gemnav-data {args.command}: interrupted; rerun the same command to finish "
+              "(completed parts are kept)", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

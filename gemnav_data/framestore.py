@@ -27,7 +27,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from gemnav_data.errors import GemNavDataError
+from gemnav_data.errors import GemNavDataError, write_failure
 
 INDEX_FILE = "index.parquet"
 POSES_FILE = "poses.parquet"
@@ -165,12 +165,15 @@ def write_atomic(path: Path, write: Callable[[Path], object]) -> None:
     """``write(tmp)`` to a temporary name beside ``path``, then rename it into place.
 
     Every output of the toolkit goes through here, so none is ever left half-written; the
-    temporary file is removed if ``write`` fails.
+    temporary file is removed if ``write`` fails, and an OSError becomes a one-line
+    GemNavDataError naming ``path`` and the cause (exit status 1).
     """
     tmp = path.with_name(f"{TMP_PREFIX}{path.name}.{os.getpid()}")
     try:
         write(tmp)
         os.replace(tmp, path)
+    except OSError as exc:  # full disk, ulimit -f, no permission: one line naming the file
+        raise write_failure(path, exc) from exc
     finally:
         tmp.unlink(missing_ok=True)
 

@@ -6,7 +6,8 @@
     gemnav-model show-prompt --manifest M --frames F --row N [--model DIR] [--crop stretch]
 
 Every ``TrainConfig`` field is a flag (``--lora-rank``, ``--init-adapter``, ...); flags override
-the recipe. Errors print as ``gemnav-train: error: ...`` and exit with status 2.
+the recipe. Errors print as ``gemnav-train: error: ...`` (one line, no traceback) and exit with
+status 2 (usage) or 1 (runtime failure); an interrupt exits with 130.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ def train_main(argv: list[str] | None = None) -> int:
         train(cfg, resume=args.resume, overwrite=args.overwrite)
     except GemNavDataError as exc:
         print(f"gemnav-train: error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_status
     except KeyboardInterrupt:
         print("gemnav-train: interrupted; continue with --resume", file=sys.stderr)
         return 130
@@ -158,7 +159,10 @@ def model_main(argv: list[str] | None = None) -> int:
             print(show_prompt(args))
     except GemNavDataError as exc:
         print(f"gemnav-model {args.verb}: error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_status
+    except KeyboardInterrupt:
+        print(f"gemnav-model {args.verb}: interrupted", file=sys.stderr)
+        return 130
     return 0
 
 

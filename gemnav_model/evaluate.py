@@ -406,7 +406,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run(args)
     except GemNavDataError as exc:  # GemNavModelError included
         print(f"gemnav-eval: error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_status
+    except KeyboardInterrupt:
+        print("gemnav-eval: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

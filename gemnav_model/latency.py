@@ -475,7 +475,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return latency(args)
     except GemNavDataError as exc:
         print(f"gemnav-bench {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_status
+    except KeyboardInterrupt:
+        print(f"gemnav-bench {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
