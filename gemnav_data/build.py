@@ -35,8 +35,9 @@ from gemnav_data.manifest import (
     TARGETS,
     write_manifest,
 )
+from gemnav_data.paths import refuse_output_over_inputs
 from gemnav_data.profiles import load_profile
-from gemnav_data.recipes import read_toml
+from gemnav_data.recipes import Range, check_settings, read_toml
 
 SAMPLERS = ("distance", "frame")
 # The rows of a manifest in the making: one array per field, aligned.
@@ -114,6 +115,25 @@ class BuildConfig:
 
 
 CONFIG_KEYS = tuple(f.name for f in fields(BuildConfig))
+# Bounds of the numeric settings, checked with their types before any work (check_settings):
+# past these a value is a typo (--history 1000000 would allocate 8 GiB of indices).
+# Each prompt image costs 256 visual tokens; the paper trains h in {0, 2, 4}.
+BUILD_RANGES: dict[str, Range] = {
+    "d_min_m": (0.0, GOAL_RANGE_M), "d_max_m": (0.0, 1e6), "max_redraws": (0, 1000),
+    "sigma_frames": (0, 1000), "history": (0, 32), "history_stride": (1, 1000),
+    "mix": (0.0, 1e6), "seed": (0, 2**63 - 1), "val_frac": (0.0, 1.0), "neg_frac": (0.0, 1.0),
+    "stop_frac": (0.0, 1.0), "stride": (1, 1_000_000), "goal_radius_m": (0.0, GOAL_RANGE_M),
+    "behind_x_m": (-GOAL_RANGE_M, GOAL_RANGE_M), "rotation_max_deg": (0.0, 180.0),
+    "eval_size": (0, 100_000_000),
+}
+
+
+def check_config_values(values: dict[str, Any], source: str) -> dict[str, Any]:
+    """Types and ranges of every setting given (recipe, flags or a manifest's metadata)."""
+    out, problems = check_settings(BuildConfig, values, BUILD_RANGES)
+    if problems:
+        raise GemNavDataError(f"{source}: invalid build config:\n  - " + "\n  - ".join(problems))
+    return out
 
 
 def config_from_dict(raw: dict[str, Any], source: str) -> dict[str, Any]:
@@ -122,10 +142,7 @@ def config_from_dict(raw: dict[str, Any], source: str) -> dict[str, Any]:
     if unknown:
         raise GemNavDataError(
             f"{source}: unknown key(s) {unknown}; valid keys: {list(CONFIG_KEYS)}")
-    out = dict(raw)
-    if "mix" in out and isinstance(out["mix"], list):
-        out["mix"] = tuple(out["mix"])
-    return out
+    return check_config_values(raw, source)
 
 
 def load_recipe(path: str | Path) -> dict[str, Any]:
@@ -376,8 +393,9 @@ def config_from_args(args: argparse.Namespace) -> BuildConfig:
         except ValueError:
             problems.append(f"--mix must be three comma-separated numbers, got {values['mix']!r}")
             values.pop("mix")
-    cfg = BuildConfig(**values)
-    problems += cfg.validate()
+    values, bad = check_settings(BuildConfig, values, BUILD_RANGES)
+    cfg = BuildConfig(**values)  # the settings that passed; validate() checks how they combine
+    problems += bad + cfg.validate()
     if problems:
         raise GemNavDataError("invalid build config:\n  - " + "\n  - ".join(problems))
     return cfg
@@ -409,6 +427,8 @@ def run(args: argparse.Namespace) -> int:
         frames = frames / cfg.corpus
     store = open_store(frames)
     cfg = resolve_config(cfg, store)
+    refuse_output_over_inputs(out, [("frame store", store.root), ("recipe", args.recipe),
+                                    ("corpus profile", load_profile(cfg.profile).source_file)])
     table, info = build(store, cfg)
     notes = info["notes"]
     if notes["trajectories_without_samples"]:

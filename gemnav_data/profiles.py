@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from gemnav_data.errors import GemNavDataError
-from gemnav_data.recipes import RECIPES_DIR, read_toml
+from gemnav_data.recipes import RECIPES_DIR, Range, check_settings, read_toml
 
 CORPORA_DIR = RECIPES_DIR / "corpora"
 
@@ -45,6 +45,8 @@ class CorpusProfile:
     min_frames: int = 2
     # Whether the whole corpus is validation-only (e.g. TokenWalker, the OOD set).
     val_only: bool = False
+    # A JPEG whose header claims a side larger than this (px) is counted corrupt and dropped.
+    max_image_side_px: int = 8192
     source_file: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -64,6 +66,17 @@ class CorpusProfile:
 
 
 _PROFILE_KEYS = {f.name for f in fields(CorpusProfile)} - {"robots", "source_file", "extra"}
+# Bounds of every numeric setting: past these a value is a typo, not a robot (a 1e9 Hz rate
+# or an infinite gap would overflow the decimation grid).
+PROFILE_RANGES: dict[str, Range] = {
+    "rate_hz": (1e-3, 1000.0),
+    "sigma_frames": (1, 1000),
+    "sync_max_gap_s": (1e-6, 60.0),
+    "max_time_gap_s": (1e-3, 3600.0),
+    "max_speed_mps": (1e-3, 1000.0),
+    "min_frames": (1, 1_000_000),
+    "max_image_side_px": (16, 65535),
+}
 _ROBOT_KEYS = {"name", "image_topics", "pose_topics"}
 
 
@@ -103,6 +116,10 @@ def profile_from_dict(raw: dict[str, Any], source: str = "<dict>") -> CorpusProf
         robots_raw = []
     robots: list[RobotTopics] = []
     for i, r in enumerate(robots_raw):
+        if not isinstance(r, dict):
+            problems.append(f"robots[{i}] must be a table with image_topics and pose_topics, "
+                            f"got {r!r}")
+            continue
         bad = sorted(set(r) - _ROBOT_KEYS)
         if bad:
             problems.append(f"robots[{i}]: unknown key(s) {bad}; valid: {sorted(_ROBOT_KEYS)}")
@@ -111,16 +128,16 @@ def profile_from_dict(raw: dict[str, Any], source: str = "<dict>") -> CorpusProf
             img = [img]
         if isinstance(pose, str):
             pose = [pose]
-        if not img or not pose:
-            problems.append(f"robots[{i}]: image_topics and pose_topics must be non-empty")
+        topics_ok = all(isinstance(x, list) and all(isinstance(t, str) and t for t in x)
+                        for x in (img, pose))
+        if not img or not pose or not topics_ok:
+            problems.append(f"robots[{i}]: image_topics and pose_topics must be non-empty lists "
+                            f"of topic names, got {img!r} and {pose!r}")
+            continue
         robots.append(RobotTopics(str(r.get("name", f"robot{i}")), tuple(img), tuple(pose)))
-    kwargs = {k: raw[k] for k in _PROFILE_KEYS if k in raw}
-    for key in ("rate_hz", "sync_max_gap_s", "max_time_gap_s", "max_speed_mps"):
-        if key in kwargs and not (isinstance(kwargs[key], int | float) and kwargs[key] > 0):
-            problems.append(f"{key} must be a positive number, got {kwargs[key]!r}")
-    for key in ("sigma_frames", "min_frames"):
-        if key in kwargs and not (isinstance(kwargs[key], int) and kwargs[key] >= 1):
-            problems.append(f"{key} must be an integer >= 1, got {kwargs[key]!r}")
+    kwargs, bad_values = check_settings(
+        CorpusProfile, {k: raw[k] for k in _PROFILE_KEYS if k in raw}, PROFILE_RANGES)
+    problems += bad_values
     if problems:
         raise GemNavDataError(f"{source}: invalid corpus profile:\n  - " + "\n  - ".join(problems))
     return CorpusProfile(robots=tuple(robots), source_file=source, **kwargs)
