@@ -22,6 +22,8 @@ Records yielded by ``Recording.iter_messages()``, in file order (not sorted: the
   header stamp (0 when the recorder left it unset), ``recv_ns`` the bag's receive time.
 - ``PoseMsg(recv_ns, stamp_ns, x_m, y_m, z_m, qx, qy, qz, qw)`` from nav_msgs/Odometry
   (pose.pose), geometry_msgs/PoseStamped (pose) or PoseWithCovarianceStamped (pose.pose).
+- ``BadMsg(recv_ns, is_image, problem)`` for a message whose bytes do not decode (0 bytes,
+  garbage): one bad message costs that message, not the recording.
 
 Topics are chosen by the corpus profile (``select_topics``): robots in order, and within a
 robot the first candidate present with messages; which robot and topics won is ``selection``.
@@ -30,6 +32,8 @@ robot the first candidate present with messages; which robot and topics won is `
 from __future__ import annotations
 
 import contextlib
+import os
+import stat
 import struct
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -40,6 +44,8 @@ import numpy as np
 
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.geometry import rpy_to_quat
+from gemnav_data.jpeg import MAX_IMAGE_BYTES
+from gemnav_data.paths import file_inside
 from gemnav_data.profiles import CorpusProfile
 
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
@@ -87,6 +93,14 @@ class PoseMsg(NamedTuple):
     qy: float
     qz: float
     qw: float
+
+
+class BadMsg(NamedTuple):
+    """A message on a selected topic whose bytes do not decode; counted and dropped."""
+
+    recv_ns: int
+    is_image: bool
+    problem: str
 
 
 @dataclass(frozen=True)
@@ -181,7 +195,7 @@ class Recording:
     topics: dict[str, TopicInfo]
     selection: Selection
 
-    def iter_messages(self) -> Iterator[ImageMsg | PoseMsg]:
+    def iter_messages(self) -> Iterator[ImageMsg | PoseMsg | BadMsg]:
         raise NotImplementedError
 
     def n_selected(self) -> int:
@@ -515,14 +529,18 @@ class _BagRecording(Recording):
                 "the file is damaged or truncated"
             ) from exc
 
-    def iter_messages(self) -> Iterator[ImageMsg | PoseMsg]:
+    def iter_messages(self) -> Iterator[ImageMsg | PoseMsg | BadMsg]:
         sel = self.selection
         img_topic = sel.image_topic
         for topic, recv_ns, raw in self._raw([sel.image_topic, sel.pose_topic]):
-            if topic == img_topic:
-                yield self._image(recv_ns, raw)
-            else:
-                yield self._pose(recv_ns, raw)
+            is_image = topic == img_topic
+            rec: ImageMsg | PoseMsg | BadMsg
+            try:
+                rec = self._image(recv_ns, raw) if is_image else self._pose(recv_ns, raw)
+            except Exception as exc:  # the serde raises many types for bad bytes
+                # One message whose bytes do not decode (0 bytes, garbage) costs that message.
+                rec = BadMsg(recv_ns, is_image, f"{type(exc).__name__}: {exc}"[:200])
+            yield rec
 
     def _image(self, recv_ns: int, raw: memoryview) -> ImageMsg:
         if self._fast is not None:
@@ -721,8 +739,9 @@ class _FolderRecording(Recording):
         zero = np.zeros(len(df))
         self._xyz = np.stack([cols["x_m"], cols["y_m"], cols.get("z_m", zero)], axis=-1)
         self._quat = quat_from_table(cols)
-        self._image = [str(x) if isinstance(x, str) else "" for x in df["image"].tolist()]
-        n_img = sum(1 for x in self._image if x)
+        names = [str(x) if isinstance(x, str) else "" for x in df["image"].tolist()]
+        self._image = _image_files(path, table, names)
+        n_img = sum(1 for x in self._image if x is not None)
         self.topics = {
             table.name: TopicInfo(table.name, "table/pose", len(df)),
             "image": TopicInfo("image", "table/jpeg", n_img),
@@ -738,12 +757,78 @@ class _FolderRecording(Recording):
             x, y, z = self._xyz[i].tolist()
             qx, qy, qz, qw = self._quat[i].tolist()
             yield PoseMsg(t, t, x, y, z, qx, qy, qz, qw)
-            if self._image[i]:
-                try:
-                    data = (self.path / self._image[i]).read_bytes()
-                except OSError:
-                    data = b""  # counted as a corrupt image, like any unreadable payload
-                yield ImageMsg(t, t, data, None)
+            image = self._image[i]
+            if image is not None:
+                yield ImageMsg(t, t, read_image_file(image), None)
+
+
+def _image_files(root: Path, table: Path, names: list[str]) -> list[Path | None]:
+    """Each row's image, resolved inside ``root``; a GemNavDataError names the first bad row.
+
+    Refused before any work: a path that is absolute or resolves (symlinks included) outside
+    the folder, and anything but a regular file (a FIFO would block, /dev/zero never ends, a
+    folder is no image) or a file over ``MAX_IMAGE_BYTES``. A missing file is not refused:
+    like any unreadable payload it is counted as a corrupt image.
+    """
+    out: list[Path | None] = []
+    for i, name in enumerate(names):
+        if not name:
+            out.append(None)
+            continue
+        where = f"{table}: row {i} (image {name!r})"
+        try:
+            real = file_inside(root, name)
+        except ValueError as exc:
+            raise GemNavDataError(
+                f"{where}: {exc}; image paths must be relative and stay inside {root}"
+            ) from exc
+        try:
+            st = real.stat()
+        except OSError:
+            out.append(real)  # missing: read as b"" and counted corrupt
+            continue
+        if not stat.S_ISREG(st.st_mode):
+            raise GemNavDataError(
+                f"{where}: {real} is not a regular file ({_file_kind(st.st_mode)}); "
+                "name a JPEG file in the image column"
+            )
+        if st.st_size > MAX_IMAGE_BYTES:
+            raise GemNavDataError(
+                f"{where}: {st.st_size} bytes, more than the {MAX_IMAGE_BYTES} a camera frame "
+                "can plausibly be; name a JPEG file in the image column"
+            )
+        out.append(real)
+    return out
+
+
+def _file_kind(mode: int) -> str:
+    kinds = ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+             (stat.S_ISBLK, "a block device"), (stat.S_ISDIR, "a folder"),
+             (stat.S_ISSOCK, "a socket"))
+    return next((name for test, name in kinds if test(mode)), "not a plain file")
+
+
+def read_image_file(path: Path) -> bytes:
+    """The bytes of a regular file of at most ``MAX_IMAGE_BYTES``; b"" for anything else.
+
+    Opened without blocking and checked again after opening (the file may have been swapped
+    since the table was checked), and never read past the bound.
+    """
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOFOLLOW", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError:
+        return b""
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return b""
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            data = f.read(MAX_IMAGE_BYTES + 1)
+    except OSError:
+        return b""
+    finally:
+        os.close(fd)
+    return data if len(data) <= MAX_IMAGE_BYTES else b""
 
 
 def quat_from_table(cols: dict[str, np.ndarray]) -> np.ndarray:

@@ -36,19 +36,23 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from gemnav_data import framestore as fs
-from gemnav_data.bags import ImageMsg, Recording, detect_container, open_recording
-from gemnav_data.errors import GemNavDataError
+from gemnav_data.bags import BadMsg, ImageMsg, Recording, detect_container, open_recording
+from gemnav_data.concurrency import quiet_worker, store_lock
+from gemnav_data.errors import EXIT_RUNTIME, GemNavDataError, write_failure
 from gemnav_data.geometry import quat_normalize, quat_to_rpy
-from gemnav_data.jpeg import JpegError, encode_raw, jpeg_info
+from gemnav_data.jpeg import MAX_IMAGE_BYTES, JpegError, encode_raw, jpeg_info
+from gemnav_data.paths import refuse_inputs_inside_output, refuse_output_over_inputs
 from gemnav_data.profiles import CorpusProfile, load_profile
 from gemnav_data.sync import choose_stamps, decimate, interpolate, sort_dedupe
 from gemnav_data.trajectory import SegmentConfig, path_length_m, segment
 
 EXTRACT_VERSION = 1
 MARKER_DIR = ".gemnav-bags"
+LOCK_FILE = ".gemnav-lock"  # held (flock) by the one extract writing into a corpus folder
 SPOOL_PREFIX = f"{fs.TMP_PREFIX}spool-"
 BAG_SUFFIXES = (".bag.active", ".bag", ".mcap", ".db3")
 DROP_REASONS = (
+    "bad_message",
     "duplicate_stamp",
     "corrupt_jpeg",
     "no_pose_within_bound",
@@ -146,37 +150,70 @@ def run(args: argparse.Namespace) -> int:
     profile = load_profile(args.profile or args.corpus).with_topics(
         args.image_topic, args.pose_topic
     )
+    refuse_output_over_inputs(args.out, [("recording", p) for p in args.paths])
     recordings = expand_paths([Path(p) for p in args.paths])
+    refuse_inputs_inside_output(args.out, [("recording", p) for p in recordings])
+    refuse_frame_stores(recordings)
     corpus_dir = prepare_output(Path(args.out), args.corpus)
     shash = settings_hash(profile)
     jobs = [
         BagJob(p, src, grp, args.corpus, corpus_dir, profile, shash, args.overwrite)
         for p, src, grp in zip(recordings, _sources(recordings), _groups(recordings), strict=True)
     ]
-    workers = min(args.workers, len(jobs))
-    if workers <= 1:
-        rows = [process_bag(j, slot=0) for j in jobs]
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(process_bag, j, i % workers) for i, j in enumerate(jobs)]
-            rows = [f.result() for f in futures]
-    n_traj = write_index(corpus_dir)
-    report = {
-        "corpus": args.corpus,
-        "profile": profile.name,
-        "settings_hash": shash,
-        "extract_version": EXTRACT_VERSION,
-        "trajectories_in_store": n_traj,
-        "bags": rows,
-    }
-    _write_bytes_if_changed(
-        (json.dumps(report, indent=2, sort_keys=True) + "\n").encode(), corpus_dir / fs.REPORT_FILE
-    )
+    with store_lock(corpus_dir / LOCK_FILE, "gemnav-data extract"):
+        rows = run_jobs(jobs, args.workers)
+        n_traj = write_index(corpus_dir)
+        report = {
+            "corpus": args.corpus,
+            "profile": profile.name,
+            "settings_hash": shash,
+            "extract_version": EXTRACT_VERSION,
+            "trajectories_in_store": n_traj,
+            "bags": rows,
+        }
+        _write_bytes_if_changed(
+            (json.dumps(report, indent=2, sort_keys=True) + "\n").encode(),
+            corpus_dir / fs.REPORT_FILE,
+        )
     print(format_report(rows))
     print(
         f"{corpus_dir}: {n_traj} trajectories in the index; report: {corpus_dir / fs.REPORT_FILE}"
     )
     return 1 if any(r["status"] == "skipped" for r in rows) else 0
+
+
+def run_jobs(jobs: list[BagJob], workers: int) -> list[dict[str, Any]]:
+    """Every job's report row, in job order, over up to ``workers`` processes.
+
+    On Ctrl-C the workers exit quietly (``quiet_worker``), queued bags are cancelled and the
+    KeyboardInterrupt reaches the command (exit status 130); what was being written stays in
+    temporary folders that the next run removes.
+    """
+    workers = min(workers, len(jobs))
+    if workers <= 1:
+        return [process_bag(j, slot=0) for j in jobs]
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=quiet_worker)
+    try:
+        futures = [pool.submit(process_bag, j, i % workers) for i, j in enumerate(jobs)]
+        rows = [f.result() for f in futures]
+    except BaseException:
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    return rows
+
+
+def refuse_frame_stores(recordings: list[Path]) -> None:
+    """A frame store (or a trajectory folder of one) is output, never a recording."""
+    for p in recordings:
+        real = p.resolve()
+        for folder in (real, real.parent):
+            if (folder / MARKER_DIR).is_dir() or (folder / fs.INDEX_FILE).is_file():
+                raise GemNavDataError(
+                    f"{p}: is {'a trajectory of ' if folder != real else ''}a GemNav frame store "
+                    f"({folder}), not a recording; extracting it would duplicate its "
+                    "trajectories: pass the original recordings"
+                )
 
 
 def expand_paths(paths: list[Path]) -> list[Path]:
@@ -263,7 +300,9 @@ def prepare_output(out: Path, corpus: str) -> Path:
 
 
 def _is_ours(p: Path) -> bool:
-    if p.name in (fs.INDEX_FILE, fs.REPORT_FILE, MARKER_DIR) or p.name.startswith(fs.TMP_PREFIX):
+    if p.name in (fs.INDEX_FILE, fs.REPORT_FILE, MARKER_DIR, LOCK_FILE) or p.name.startswith(
+        fs.TMP_PREFIX
+    ):
         return True
     return p.is_dir() and (p / fs.POSES_FILE).is_file() and (p / fs.FRAMES_DIR).is_dir()
 
@@ -310,6 +349,8 @@ def process_bag(job: BagJob, slot: int = 0) -> dict[str, Any]:
         )
     except GemNavDataError as exc:
         row["reason"] = str(exc)
+    except OSError as exc:  # a write failed (full disk, ulimit -f): name the file and the cause
+        row["reason"] = str(write_failure(exc.filename or job.corpus_dir, exc))
     except Exception as exc:  # one bad recording must not stop the others
         row["reason"] = f"{job.path}: unexpected {type(exc).__name__}: {exc}"
     finally:
@@ -326,7 +367,11 @@ def _check_marker(job: BagJob, marker: Path) -> dict[str, Any] | None:
     """The up-to-date (or refusal) report row for a completed bag, else None (extract it)."""
     if not marker.is_file():
         return None
-    info = json.loads(marker.read_text())
+    try:
+        info = read_marker(marker)
+    except GemNavDataError:
+        marker.unlink()  # our own damaged marker: redo the bag, which rewrites it
+        return None
     if job.overwrite:
         marker.unlink()  # from here on the bag counts as not extracted
         return None
@@ -378,17 +423,25 @@ class _Pass:
         self.img_w, self.img_h, self.img_file = array("i"), array("i"), array("q")
         self.pose_recv, self.pose_stamp, self.pose = array("q"), array("q"), array("d")
         self.n_images = self.n_corrupt = self.n_raw = 0
-        self.first_problem = ""
+        self.n_bad_images = self.n_bad_poses = 0
+        self.first_problem = self.first_bad_message = ""
 
 
-def _read(rec: Recording, spool: Path, bar: Any) -> _Pass:
+def _read(rec: Recording, spool: Path, bar: Any, max_side_px: int) -> _Pass:
     st = _Pass()
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
     n = 0
     for msg in rec.iter_messages():
         n += 1
         if n % 256 == 0:
             bar.update(256)
+        if isinstance(msg, BadMsg):
+            kind = "image" if msg.is_image else "pose"
+            st.n_bad_images += msg.is_image
+            st.n_bad_poses += not msg.is_image
+            st.first_bad_message = (
+                st.first_bad_message or f"{kind} message at {msg.recv_ns} ns: {msg.problem}"
+            )
+            continue
         if not isinstance(msg, ImageMsg):
             st.pose_recv.append(msg.recv_ns)
             st.pose_stamp.append(msg.stamp_ns)
@@ -402,19 +455,15 @@ def _read(rec: Recording, spool: Path, bar: Any) -> _Pass:
                 st.n_raw += 1
             else:
                 data = msg.jpeg
-            info = jpeg_info(data)
+            if len(data) > MAX_IMAGE_BYTES:
+                raise JpegError(f"{len(data)} bytes, over the {MAX_IMAGE_BYTES}-byte bound")
+            info = jpeg_info(data, max_side_px)
         except JpegError as exc:
             st.n_corrupt += 1
             st.first_problem = st.first_problem or f"image at {msg.recv_ns} ns: {exc}"
             continue
         k = len(st.img_file)
-        fd = os.open(f"{spool}/{k:08d}.jpg", flags, 0o644)
-        try:
-            view = memoryview(data)
-            while view:
-                view = view[os.write(fd, view) :]
-        finally:
-            os.close(fd)
+        _spool_write(f"{spool}/{k:08d}.jpg", data)
         st.img_recv.append(msg.recv_ns)
         st.img_stamp.append(msg.stamp_ns)
         st.img_w.append(info.width)
@@ -422,6 +471,20 @@ def _read(rec: Recording, spool: Path, bar: Any) -> _Pass:
         st.img_file.append(k)
     bar.update(n % 256)
     return st
+
+
+def _spool_write(path: str, data: Any) -> None:
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    try:
+        fd = os.open(path, flags, 0o644)
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view) :]
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        raise write_failure(path, exc) from exc
 
 
 def _extract(job: BagJob, rec: Recording, slot: int) -> dict[str, Any]:
@@ -440,7 +503,7 @@ def _extract(job: BagJob, rec: Recording, slot: int) -> dict[str, Any]:
         disable=None,
         file=sys.stderr,
     ) as bar:
-        st = _read(rec, spool, bar)
+        st = _read(rec, spool, bar, prof.max_image_side_px)
     img_t, img_fb = choose_stamps(
         np.frombuffer(st.img_stamp, np.int64), np.frombuffer(st.img_recv, np.int64)
     )
@@ -455,7 +518,8 @@ def _extract(job: BagJob, rec: Recording, slot: int) -> dict[str, Any]:
         img_t[frames], pose_t[sp.order], pose[sp.order, :3], pose[sp.order, 3:], gap_ns
     )
     frames = frames[interp.ok]
-    keep = decimate(img_t[frames], prof.rate_hz)
+    # Cut at time gaps before any arithmetic over the span (a 1970 -> 2023 clock jump).
+    keep = decimate(img_t[frames], prof.rate_hz, round(prof.max_time_gap_s * 1e9))
     frames, xyz, quat = frames[keep], interp.xyz_m[keep], interp.quat_xyzw[keep]
     cfg = SegmentConfig(prof.max_time_gap_s, prof.max_speed_mps, prof.min_frames)
     seg = segment(img_t[frames], xyz, quat, cfg)
@@ -516,7 +580,10 @@ def _extract(job: BagJob, rec: Recording, slot: int) -> dict[str, Any]:
         "raw_encoded": st.n_raw,
         "frames_kept": int(sum(len(s) for s in seg.segments)),
         "segments": len(seg.segments),
+        "bad_pose_messages": st.n_bad_poses,
+        "first_bad_message": st.first_bad_message,
         "dropped": {
+            "bad_message": st.n_bad_images,
             "duplicate_stamp": si.n_duplicates,
             "corrupt_jpeg": st.n_corrupt,
             "no_pose_within_bound": len(si.order) - n_synced,
@@ -562,7 +629,7 @@ def write_index(corpus_dir: Path) -> int:
     """Index of every completed bag in the store; written only if its bytes change."""
     rows: list[dict[str, Any]] = []
     for m in sorted((corpus_dir / MARKER_DIR).glob("*.json")):
-        rows.extend(json.loads(m.read_text())["index"])
+        rows.extend(read_marker(m)["index"])
     if not rows:
         return 0
     rows.sort(key=lambda r: r["traj_id"])
@@ -571,6 +638,44 @@ def write_index(corpus_dir: Path) -> int:
     pq.write_table(table, buf, compression="zstd")
     _write_bytes_if_changed(buf.getvalue(), corpus_dir / fs.INDEX_FILE)
     return len(rows)
+
+
+_MARKER_KEYS: dict[str, type] = {
+    "source": str, "size": int, "settings_hash": str, "report": dict, "index": list,
+}
+_INDEX_TYPES: dict[pa.DataType, type | tuple[type, ...]] = {
+    pa.string(): str, pa.int32(): int, pa.int64(): int, pa.float64(): (int, float),
+    pa.bool_(): bool,
+}
+
+
+def read_marker(path: Path) -> dict[str, Any]:
+    """A completion marker, schema-checked; a GemNavDataError in one line if it is damaged."""
+
+    def damaged(why: str) -> GemNavDataError:
+        return GemNavDataError(
+            f"{path}: damaged completion marker ({why}); delete it and rerun extract on that "
+            "recording",
+            exit_status=EXIT_RUNTIME,
+        )
+
+    try:
+        info = json.loads(path.read_bytes())
+    except (OSError, ValueError) as exc:  # JSONDecodeError and UnicodeDecodeError included
+        raise damaged(f"not JSON: {exc}") from None
+    if not isinstance(info, dict):
+        raise damaged(f"a JSON {type(info).__name__}, not an object")
+    for key, typ in _MARKER_KEYS.items():
+        if not isinstance(info.get(key), typ) or isinstance(info.get(key), bool):
+            raise damaged(f"key {key!r} missing or not a {typ.__name__}")
+    for i, row in enumerate(info["index"]):
+        if not isinstance(row, dict):
+            raise damaged(f"index[{i}] is not an object")
+        for f in INDEX_SCHEMA:
+            v, want = row.get(f.name), _INDEX_TYPES[f.type]
+            if not isinstance(v, want) or (isinstance(v, bool) and f.type != pa.bool_()):
+                raise damaged(f"index[{i}] column {f.name!r} is {v!r}, not of type {f.type}")
+    return info
 
 
 def _write_bytes_if_changed(data: bytes, path: Path) -> None:
@@ -582,6 +687,7 @@ def _write_bytes_if_changed(data: bytes, path: Path) -> None:
 def format_report(rows: list[dict[str, Any]]) -> str:
     """The report as a fixed-width table, one line per recording, reasons below."""
     short = {
+        "bad_message": "badmsg",
         "duplicate_stamp": "dup",
         "corrupt_jpeg": "badjpg",
         "no_pose_within_bound": "nopose",
@@ -589,7 +695,8 @@ def format_report(rows: list[dict[str, Any]]) -> str:
         "nonfinite_pose": "nan",
         "short_segment": "short",
     }
-    head = ["recording", "status", "robot", "stamps", "kept", *short.values(), "segs"]
+    head = ["recording", "status", "robot", "stamps", "kept",
+            *(v for k, v in short.items() if k != "bad_message"), "badmsg", "segs"]
     lines = []
     for r in rows:
         d = r.get("dropped", {})
@@ -600,7 +707,8 @@ def format_report(rows: list[dict[str, Any]]) -> str:
                 r.get("robot", "-"),
                 r.get("stamp_source", "-"),
                 str(r.get("frames_kept", "-")),
-                *(str(d.get(k, "-")) for k in short),
+                *(str(d.get(k, "-")) for k in short if k != "bad_message"),
+                _bad_messages(r),
                 str(r.get("segments", "-")),
             ]
         )
@@ -610,8 +718,20 @@ def format_report(rows: list[dict[str, Any]]) -> str:
     out += [fmt.format(*ln) for ln in lines]
     notes = [f"  {r['group']}: {r['reason']}" for r in rows if r.get("reason")]
     notes += [
+        f"  {r['group']}: undecodable messages dropped (first: {r['first_bad_message']})"
+        for r in rows
+        if r.get("first_bad_message")
+    ]
+    notes += [
         f"  {r['group']}: {r['stamp_fallback']} messages had no header stamp; receive time used"
         for r in rows
         if r.get("stamp_source") == "receive"
     ]
     return "\n".join(out + (["notes:", *notes] if notes else []))
+
+
+def _bad_messages(row: dict[str, Any]) -> str:
+    """Image + pose messages dropped because their bytes did not decode."""
+    if "dropped" not in row:
+        return "-"
+    return str(row["dropped"].get("bad_message", 0) + row.get("bad_pose_messages", 0))

@@ -24,6 +24,13 @@ _SOS = 0xDA
 _MAX_TRAILING_PAD = 64
 
 JPEG_QUALITY = 95
+# No camera frame is this large; a bigger payload or image file is refused unread.
+MAX_IMAGE_BYTES = 64 * 1024 * 1024
+# Huffman-coded frames (sequential, progressive, lossless): every 8x8 block of the full-size
+# component costs at least one bit (its DC code), so fewer bytes than blocks / 8 cannot be a
+# whole image: such a header lies (a 60000x60000 "image" in 700 bytes decodes as flat grey).
+# Arithmetic-coded frames (C9-CB, CD-CF) have no such floor and are bounded by size alone.
+_HUFFMAN_SOF = frozenset([0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7])
 
 
 class JpegError(ValueError):
@@ -36,8 +43,12 @@ class JpegInfo:
     height: int
 
 
-def jpeg_info(data: bytes | bytearray | memoryview) -> JpegInfo:
-    """Width and height from the SOF header, after checking SOI/EOI; raises JpegError."""
+def jpeg_info(data: bytes | bytearray | memoryview, max_side_px: int | None = None) -> JpegInfo:
+    """Width and height from the SOF header, after checking SOI/EOI; raises JpegError.
+
+    Also raises for a header that cannot be true: a side over ``max_side_px`` (when given), or
+    fewer bytes than a Huffman-coded image of that size needs (one bit per 8x8 block).
+    """
     buf = memoryview(data).cast("B") if isinstance(data, memoryview) else memoryview(data)
     n = len(buf)
     if n < 4 or buf[:2] != SOI:
@@ -64,6 +75,13 @@ def jpeg_info(data: bytes | bytearray | memoryview) -> JpegInfo:
             width = (buf[pos + 7] << 8) | buf[pos + 8]
             if width == 0 or height == 0:
                 raise JpegError(f"start-of-frame says {width}x{height}")
+            if max_side_px is not None and max(width, height) > max_side_px:
+                raise JpegError(f"start-of-frame says {width}x{height}, larger than the "
+                                f"{max_side_px} px limit (max_image_side_px of the profile)")
+            blocks = -(-width // 8) * -(-height // 8)
+            if marker in _HUFFMAN_SOF and n * 8 < blocks:
+                raise JpegError(f"start-of-frame says {width}x{height} ({blocks} blocks) but the "
+                                f"file has {n} bytes, too few for that size: the header lies")
             return JpegInfo(width=width, height=height)
         if marker == _SOS:
             break

@@ -7,12 +7,13 @@
 3. ``interpolate``: the pose at each image stamp, position linear and orientation by slerp,
    between the pose samples on either side. An image is dropped (and counted) unless a pose
    sample lies on each side within ``max_gap_ns``; an exact match needs only itself.
-4. ``decimate``: frames at the profile rate: keep a frame when its stamp is at least one period
-   (less a tolerance) after the last kept one; a camera slower than the rate keeps every frame.
+4. ``decimate``: frames at the profile rate, the frame nearest each tick of a grid; the grid
+   restarts after every time gap, so no arithmetic ever spans a clock jump.
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,24 +87,47 @@ def interpolate(
     return Interpolated(ok=ok, xyz_m=xyz, quat_xyzw=quat)
 
 
-def decimate(stamp_ns: I64, rate_hz: float) -> NDArray[np.bool_]:
+def decimate(stamp_ns: I64, rate_hz: float, max_gap_ns: int | None = None) -> NDArray[np.bool_]:
     """Keep mask over sorted stamps: the frame nearest each tick of a ``rate_hz`` grid.
 
     The grid starts at the first stamp. A camera faster than the rate keeps ``rate_hz`` frames
     per second on average (a 30.9 Hz Jackal camera keeps 20 of every 30.9 frames, not every
     other one, which a minimum-spacing rule would give), so ``sigma_frames`` means the same
     time span on every robot; a camera slower than the rate keeps every frame.
+
+    With ``max_gap_ns``, the stamps are first cut where consecutive ones are further apart
+    (the trajectory is cut there anyway) and each run gets its own grid, so the work never
+    spans a gap: a clock that jumps from 1970 to 2023 costs nothing. Ticks are made in chunks,
+    so memory stays bounded by ``_TICK_CHUNK`` whatever the span.
     """
     stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
     keep = np.zeros(len(stamp_ns), dtype=bool)
     if len(stamp_ns) == 0:
         return keep
+    if not (np.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"rate_hz must be a positive finite number, got {rate_hz!r}")
+    bounds = [0, len(stamp_ns)]
+    if max_gap_ns is not None:
+        cuts = np.flatnonzero(np.diff(stamp_ns) > max_gap_ns) + 1
+        bounds = [0, *cuts.tolist(), len(stamp_ns)]
+    for a, b in itertools.pairwise(bounds):
+        _decimate_run(stamp_ns[a:b], rate_hz, keep[a:b])
+    return keep
+
+
+_TICK_CHUNK = 1 << 20
+
+
+def _decimate_run(stamp_ns: I64, rate_hz: float, keep: NDArray[np.bool_]) -> None:
+    """Set ``keep`` (a view) for one run of stamps on its own grid."""
     period_ns = 1e9 / rate_hz
     # Ticks up to a quarter period past the last stamp, so a jittered last frame keeps its own.
-    n_ticks = int(np.floor((stamp_ns[-1] - stamp_ns[0]) / period_ns + 0.25)) + 1
-    ticks = stamp_ns[0] + np.round(np.arange(n_ticks) * period_ns).astype(np.int64)
-    right = np.clip(np.searchsorted(stamp_ns, ticks, side="left"), 0, len(stamp_ns) - 1)
-    left = np.maximum(right - 1, 0)
-    nearer_left = (ticks - stamp_ns[left]) <= (stamp_ns[right] - ticks)
-    keep[np.where(nearer_left, left, right)] = True
-    return keep
+    n_ticks = int(np.floor(float(stamp_ns[-1] - stamp_ns[0]) / period_ns + 0.25)) + 1
+    last = len(stamp_ns) - 1
+    for k0 in range(0, n_ticks, _TICK_CHUNK):
+        k = np.arange(k0, min(k0 + _TICK_CHUNK, n_ticks))
+        ticks = stamp_ns[0] + np.round(k * period_ns).astype(np.int64)
+        right = np.clip(np.searchsorted(stamp_ns, ticks, side="left"), 0, last)
+        left = np.maximum(right - 1, 0)
+        nearer_left = (ticks - stamp_ns[left]) <= (stamp_ns[right] - ticks)
+        keep[np.where(nearer_left, left, right)] = True

@@ -65,12 +65,12 @@ def test_circle_poses_match_the_analytic_pose_at_each_image_stamp(
 
 def test_receive_time_fallback_is_reported(make_bag, tmp_path, capsys) -> None:
     bag = make_bag("nostamp", duration_s=2.0, zero_image_stamps=True)
-    rc, out = extract(capsys, bag, "--corpus", "scand", "--out", tmp_path)
+    rc, out = extract(capsys, bag, "--corpus", "scand", "--out", tmp_path / "frames")
     assert rc == 0
     assert "receive time used" in out
-    r = report(tmp_path / "scand")["nostamp"]
+    r = report(tmp_path / "frames" / "scand")["nostamp"]
     assert r["stamp_source"] == "receive" and r["stamp_fallback"]["images"] == r["images_read"]
-    assert open_store(tmp_path / "scand").index["stamp_source"].tolist() == ["receive"]
+    assert open_store(tmp_path / "frames" / "scand").index["stamp_source"].tolist() == ["receive"]
 
 
 def _segments(store: Path) -> list[np.ndarray]:
@@ -90,10 +90,10 @@ def test_cut_at_a_time_gap_at_a_jump_and_not_at_a_stop(make_bag, tmp_path, capsy
     poses, images = synth_samples(motion=line_with_stop, duration_s=4.0)
     images = [s for s in images if not T0_NS + 1.0e9 <= s.stamp_ns < T0_NS + 2.5e9]
     gap = make_bag("gap", poses=poses, images=images)
-    rc, _ = extract(capsys, stop, jump, gap, "--corpus", "scand", "--out", tmp_path)
+    rc, _ = extract(capsys, stop, jump, gap, "--corpus", "scand", "--out", tmp_path / "frames")
     assert rc == 0
-    rep = report(tmp_path / "scand")
-    store = tmp_path / "scand"
+    rep = report(tmp_path / "frames" / "scand")
+    store = tmp_path / "frames" / "scand"
     segs = {
         g: [
             s
@@ -131,16 +131,16 @@ def test_bad_frames_are_dropped_and_counted(make_bag, tmp_path, capsys) -> None:
         ImageSample(images[-1].recv_ns + 1, images[-1].stamp_ns + 10_000_000_000, tiny_jpeg())
     )
     bag = make_bag("bad", poses=poses, images=images)
-    rc, _ = extract(capsys, bag, "--corpus", "scand", "--out", tmp_path)
+    rc, _ = extract(capsys, bag, "--corpus", "scand", "--out", tmp_path / "frames")
     assert rc == 0
-    r = report(tmp_path / "scand")["bad"]
+    r = report(tmp_path / "frames" / "scand")["bad"]
     d = r["dropped"]
     assert d["corrupt_jpeg"] == 3 and d["duplicate_stamp"] == 1 and d["no_pose_within_bound"] == 1
     assert d["nonfinite_pose"] >= 4 and r["segments"] == 2 and r["cuts"]["nonfinite"] == 1
     assert r["frames_kept"] == r["images_read"] - sum(d.values())
     assert "no EOI" in r["first_corrupt"]
     # the duplicate keeps the first message received
-    s = open_store(tmp_path / "scand")
+    s = open_store(tmp_path / "frames" / "scand")
     first = s.poses(s.index["traj_id"][0])
     k = int(np.flatnonzero(first["stamp_ns"].to_numpy() == dup.stamp_ns)[0])
     assert (s.root / s.index["traj_id"][0] / first["image"][k]).read_bytes() == dup.data
@@ -148,15 +148,15 @@ def test_bad_frames_are_dropped_and_counted(make_bag, tmp_path, capsys) -> None:
 
 def test_rerun_is_a_noop_and_overwrite_redoes(make_bag, tmp_path, capsys) -> None:
     bag = make_bag("b", duration_s=2.0)
-    args = (bag, "--corpus", "scand", "--out", tmp_path)
+    args = (bag, "--corpus", "scand", "--out", tmp_path / "frames")
     assert extract(capsys, *args)[0] == 0
-    before = files_state(tmp_path / "scand")
+    before = files_state(tmp_path / "frames" / "scand")
     assert any(k.endswith(INDEX_FILE) for k in before) and any(k.endswith(".jpg") for k in before)
     rc, out = extract(capsys, *args)
     assert rc == 0 and "up_to_date" in out
-    assert files_state(tmp_path / "scand") == before  # nothing rewritten
+    assert files_state(tmp_path / "frames" / "scand") == before  # nothing rewritten
     assert extract(capsys, *args, "--overwrite")[0] == 0
-    after = files_state(tmp_path / "scand")
+    after = files_state(tmp_path / "frames" / "scand")
     assert after.keys() == before.keys()
     traj = [k for k in before if k.endswith(POSES_FILE)]
     assert all(after[k] != before[k] for k in traj)  # redone
@@ -206,9 +206,9 @@ def test_every_format_extracts(make_bag, tmp_path, capsys, fmt: str) -> None:
     base = fmt.removesuffix("-lz4")
     bag = make_bag("rec", base, compression="lz4" if fmt == "ros1-lz4" else None, duration_s=2.0)
     profile = "tokenwalker" if fmt.startswith("folder") else "scand"
-    rc, out = extract(capsys, bag, "--corpus", profile, "--out", tmp_path)
+    rc, out = extract(capsys, bag, "--corpus", profile, "--out", tmp_path / "frames")
     assert rc == 0, out
-    s = open_store(tmp_path / profile)
+    s = open_store(tmp_path / "frames" / profile)
     poses = s.poses(s.index["traj_id"][0])
     assert len(poses) >= (4 if profile == "tokenwalker" else 25)
     xyz, _ = circle((poses["stamp_ns"].to_numpy() - T0_NS) / 1e9)
@@ -217,13 +217,13 @@ def test_every_format_extracts(make_bag, tmp_path, capsys, fmt: str) -> None:
 
 def test_raw_images_are_encoded_once(make_bag, tmp_path, capsys) -> None:
     bag = make_bag("raw", "ros2-sqlite3", raw=True, duration_s=1.0)
-    assert extract(capsys, bag, "--corpus", "scand", "--out", tmp_path)[0] == 0
-    s = open_store(tmp_path / "scand")
+    assert extract(capsys, bag, "--corpus", "scand", "--out", tmp_path / "frames")[0] == 0
+    s = open_store(tmp_path / "frames" / "scand")
     assert (
         bool(s.index["raw_encoded"].iloc[0])
         and s.index["image_msgtype"].iloc[0] == "sensor_msgs/msg/Image"
     )
-    r = report(tmp_path / "scand")["raw"]
+    r = report(tmp_path / "frames" / "scand")["raw"]
     assert r["raw_encoded"] == r["images_read"]
     img = cv2.imread(str(s.image_path(s.index["traj_id"][0], 0)))
     assert img.shape == (24, 32, 3)
@@ -346,11 +346,9 @@ def test_usage_errors(tmp_path, capsys) -> None:
 
 
 def test_index_columns(make_bag, tmp_path, capsys) -> None:
-    assert (
-        extract(capsys, make_bag("b", duration_s=1.0), "--corpus", "scand", "--out", tmp_path)[0]
-        == 0
-    )
-    idx = pd.read_parquet(tmp_path / "scand" / INDEX_FILE)
+    bag = make_bag("b", duration_s=1.0)
+    assert extract(capsys, bag, "--corpus", "scand", "--out", tmp_path / "frames")[0] == 0
+    idx = pd.read_parquet(tmp_path / "frames" / "scand" / INDEX_FILE)
     for col in (
         *INDEX_COLUMNS,
         "image_topic",
