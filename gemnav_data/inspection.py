@@ -16,14 +16,72 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.framestore import write_atomic
-from gemnav_data.manifest import MODALITIES, MODALITY_NAMES, TARGETS, read_manifest
+from gemnav_data.manifest import (
+    COLUMNS,
+    MANIFEST_SCHEMA,
+    MODALITIES,
+    MODALITY_NAMES,
+    TARGETS,
+    read_manifest,
+    read_meta,
+)
+from gemnav_data.paths import refuse_output_over_inputs
 
 SPLITS = ("train", "val")
 CONFIG_KEYS = ("sampler", "history", "mix", "seed", "val_frac", "flip", "neg_frac", "stop_frac",
                "stride", "sigma_frames", "d_min_m", "d_max_m", "goal_radius_m", "val_only")
+
+
+# The columns inspect reads, and the metadata entries it reads (each a JSON object).
+INSPECT_COLUMNS = ("corpus", "traj_id", "split", "modality", "target", "waypoints",
+                   "goal_dist_m", "flip", "eval_subset")
+META_OBJECTS = ("config", "counts", "frame_store")
+
+
+def _kind(t: pa.DataType) -> str:
+    """What a column holds, whatever its representation (large_string, dictionary, list)."""
+    if pa.types.is_dictionary(t):
+        return _kind(t.value_type)
+    if pa.types.is_string(t) or pa.types.is_large_string(t):
+        return "string"
+    if pa.types.is_integer(t):
+        return "integer"
+    if pa.types.is_floating(t):
+        return "float"
+    if pa.types.is_boolean(t):
+        return "bool"
+    if pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t):
+        return f"list of {_kind(t.value_type)}"
+    return str(t)
+
+
+def check_manifest(path: str | Path, columns: tuple[str, ...] = COLUMNS) -> dict[str, Any]:
+    """The metadata of a manifest whose ``columns`` exist and hold the right kind of values.
+
+    Run by every reader before it touches a row: a missing column, a column of the wrong type
+    or a damaged metadata blob is one GemNavDataError naming the file and the column.
+    """
+    meta = read_meta(path)
+    schema = pq.read_schema(path)
+    problems = []
+    for name in columns:
+        want = _kind(MANIFEST_SCHEMA.field(name).type)
+        if name not in schema.names:
+            problems.append(f"column {name!r} is missing")
+        elif (have := _kind(schema.field(name).type)) != want:
+            problems.append(f"column {name!r} holds {have}, not {want}")
+    for key in META_OBJECTS:
+        if key in meta and not isinstance(meta[key], dict):
+            problems.append(f"metadata entry {key!r} is {type(meta[key]).__name__}, not an object")
+    if problems:
+        raise GemNavDataError(f"{path}: not a usable GemNav manifest ({'; '.join(problems)}); "
+                              "rebuild it with `gemnav-data build`")
+    return meta
 
 
 def _stats(values: np.ndarray) -> dict[str, float | int]:
@@ -40,12 +98,19 @@ def waypoint_array(df: pd.DataFrame) -> np.ndarray:
     out = np.full((len(df), 8, 2), np.nan, dtype=np.float64)
     has = df["waypoints"].notna().to_numpy()
     if has.any():
-        out[has] = np.stack(list(df.loc[has, "waypoints"])).reshape(-1, 8, 2)
+        values = list(df.loc[has, "waypoints"])
+        bad = next((i for i, v in zip(np.flatnonzero(has), values, strict=True) if len(v) != 16),
+                   None)
+        if bad is not None:
+            raise GemNavDataError(f"column 'waypoints' row {bad} holds {len(values[bad])} values, "
+                                  "not 16 (8 waypoints x, y); rebuild the manifest")
+        out[has] = np.stack(values).reshape(-1, 8, 2)
     return out
 
 
 def summarize(path: str | Path) -> dict[str, Any]:
     """Every fact the text summary shows, as plain JSON-able data."""
+    check_manifest(path, INSPECT_COLUMNS)
     df, meta = read_manifest(path)
     table: dict[str, dict[str, dict[str, int]]] = {}
     for split in SPLITS:
@@ -144,6 +209,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.plot:  # before any work: the figure must never replace what is read
+        refuse_output_over_inputs(args.plot, [("manifest", args.manifest),
+                                              ("frame store", args.frames)], flag="--plot")
     info = summarize(args.manifest)
     if args.json:
         json.dump(info, sys.stdout, indent=2)

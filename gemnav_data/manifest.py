@@ -99,7 +99,14 @@ def read_meta(path: str | Path) -> dict[str, Any]:
     raw = (schema.metadata or {}).get(META_KEY)
     if raw is None:
         raise GemNavDataError(f"{path}: no 'gemnav' metadata; not a GemNav manifest")
-    meta: dict[str, Any] = json.loads(raw)
+    try:
+        meta: dict[str, Any] = json.loads(raw)
+    except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError included
+        raise GemNavDataError(f"{path}: damaged 'gemnav' metadata (not JSON: {exc}); "
+                              "rebuild the manifest with `gemnav-data build`") from None
+    if not isinstance(meta, dict):
+        raise GemNavDataError(f"{path}: damaged 'gemnav' metadata (a JSON "
+                              f"{type(meta).__name__}, not an object); rebuild the manifest")
     version = meta.get("schema_version")
     if version != SCHEMA_VERSION:
         raise GemNavDataError(

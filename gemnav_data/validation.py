@@ -46,17 +46,17 @@ import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
 from gemnav_data import augment, sampling, splits
-from gemnav_data.build import RNG_MODALITY, load_poses, stage_rng
+from gemnav_data.build import RNG_MODALITY, check_config_values, load_poses, stage_rng
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.framestore import FRAMES_DIR, FrameStore, open_store
 from gemnav_data.geometry import wrap_angle
+from gemnav_data.inspection import check_manifest
 from gemnav_data.manifest import (
     IMAGE_MODALITIES,
     MANIFEST_SCHEMA,
     MODALITIES,
     N_WAYPOINTS,
     TARGETS,
-    read_meta,
 )
 
 WP_TOL_M = 1e-4
@@ -123,13 +123,14 @@ def _search_match(poses: sampling.Poses, base: NDArray[np.int64], last: NDArray[
 def run_checks(manifest: Path, frames: Path, images: bool = True) -> list[Check]:
     """Every check on ``manifest``; ``images=False`` skips frames_exist (a poses-only store)."""
     checks: list[Check] = []
-    meta = read_meta(manifest)
+    meta = check_manifest(manifest)
+    recorded = recorded_config(manifest, meta)
     tab = pq.read_table(manifest)
     schema_bad = int(tab.schema.remove_metadata() != MANIFEST_SCHEMA)
     _check("schema", schema_bad, "schema differs from MANIFEST_SCHEMA", checks)
     if schema_bad:
         return checks
-    cfg = meta.get("config", {})
+    cfg = recorded
     store = open_store(frames)
     poses = load_poses(store)
     fp_bad = int(meta.get("frame_store", {}).get("fingerprint") != store.fingerprint())
@@ -290,6 +291,22 @@ def run_checks(manifest: Path, frames: Path, images: bool = True) -> list[Check]
     _check("eval_subset", int((ev & ~val).sum()) + cells_bad,
            "eval-subset rows outside val or off the balanced quota", checks)
     return checks
+
+
+# The build settings the checks recompute rows from.
+RECORDED_KEYS = ("sampler", "sigma_frames", "d_min_m", "d_max_m", "goal_radius_m", "behind_x_m",
+                 "rotation_max_deg", "seed", "val_frac", "val_only", "history", "history_stride",
+                 "flip", "mix", "eval_size")
+
+
+def recorded_config(manifest: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    """The build config in a manifest's metadata, every key present and of the right type."""
+    cfg = meta.get("config", {})
+    missing = [k for k in RECORDED_KEYS if k not in cfg]
+    if missing:
+        raise GemNavDataError(f"{manifest}: metadata lacks build setting(s) {missing}; "
+                              "rebuild it with `gemnav-data build`")
+    return check_config_values({k: cfg[k] for k in RECORDED_KEYS}, f"{manifest} metadata")
 
 
 def _present_frames(store: FrameStore, poses: sampling.Poses) -> Mask:
