@@ -50,8 +50,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"gemnav-data {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_status
     except OSError as exc:  # an I/O failure no module turned into a message: still one line
-        print(f"gemnav-data {args.command}: error: {exc.filename or ''}: "
-              f"{exc.strerror or exc}", file=sys.stderr)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"gemnav-data {args.command}: error: {where}{exc.strerror or exc}",
+              file=sys.stderr)
         return EXIT_RUNTIME
     except KeyboardInterrupt:
         print(f"gemnav-data {args.command}: interrupted; rerun the same command to finish "

@@ -162,6 +162,7 @@ def run(args: argparse.Namespace) -> int:
     ]
     with store_lock(corpus_dir / LOCK_FILE, "gemnav-data extract"):
         rows = run_jobs(jobs, args.workers)
+        print(format_report(rows))  # before the index and report: a failed write still shows why
         n_traj = write_index(corpus_dir)
         report = {
             "corpus": args.corpus,
@@ -175,7 +176,6 @@ def run(args: argparse.Namespace) -> int:
             (json.dumps(report, indent=2, sort_keys=True) + "\n").encode(),
             corpus_dir / fs.REPORT_FILE,
         )
-    print(format_report(rows))
     print(
         f"{corpus_dir}: {n_traj} trajectories in the index; report: {corpus_dir / fs.REPORT_FILE}"
     )
@@ -192,7 +192,14 @@ def run_jobs(jobs: list[BagJob], workers: int) -> list[dict[str, Any]]:
     workers = min(workers, len(jobs))
     if workers <= 1:
         return [process_bag(j, slot=0) for j in jobs]
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=quiet_worker)
+    try:
+        pool = ProcessPoolExecutor(max_workers=workers, initializer=quiet_worker)
+    except OSError as exc:  # its semaphores live in /dev/shm: a full disk or ulimit -f stops it
+        raise GemNavDataError(
+            f"cannot start {workers} worker processes ({exc.strerror or exc}); free disk space "
+            "or raise the file size limit (ulimit -f), or pass --workers 1",
+            exit_status=EXIT_RUNTIME,
+        ) from exc
     try:
         futures = [pool.submit(process_bag, j, i % workers) for i, j in enumerate(jobs)]
         rows = [f.result() for f in futures]
