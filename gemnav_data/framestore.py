@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -118,6 +119,10 @@ def open_store(root: str | Path) -> FrameStore:
     missing = [c for c in INDEX_COLUMNS if c not in index.columns]
     if missing:
         raise GemNavDataError(f"{index_path}: missing columns {missing}; not a GemNav frame store")
+    problem = _index_problem(index)
+    if problem:
+        raise GemNavDataError(f"{index_path}: {problem}; the store is damaged: rerun extract "
+                              "with --overwrite")
     lost = [t for t in index["traj_id"] if not (root / t / POSES_FILE).is_file()]
     if lost:
         raise GemNavDataError(
@@ -125,6 +130,31 @@ def open_store(root: str | Path) -> FrameStore:
             f"(first: {lost[0]}); the store was moved or damaged: rerun extract with --overwrite"
         )
     return FrameStore(root=root, index=index)
+
+
+_TRAJ_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+_NUMERIC_COLUMNS = ("n_frames", "duration_s", "path_length_m", "rate_hz")
+
+
+def _index_problem(index: pd.DataFrame) -> str:
+    """What is wrong with an index's columns (types, trajectory names), or ""."""
+    for col in ("traj_id", "source", "source_group", "robot"):
+        if not all(isinstance(v, str) for v in index[col]):
+            return f"column {col!r} must hold strings"
+    for col in _NUMERIC_COLUMNS:
+        if not pd.api.types.is_numeric_dtype(index[col]) or pd.api.types.is_bool_dtype(
+                index[col]):
+            return f"column {col!r} must be numeric, not {index[col].dtype}"
+    if not pd.api.types.is_integer_dtype(index["n_frames"]):
+        return f"column 'n_frames' must be integer, not {index['n_frames'].dtype}"
+    # a trajectory is a folder of the store: a name like ../x would read outside it
+    bad = [t for t in index["traj_id"] if not _TRAJ_ID.fullmatch(t)]
+    if bad:
+        return f"column 'traj_id' holds {bad[0]!r}, not a trajectory folder name"
+    repeated = index["traj_id"][index["traj_id"].duplicated()]
+    if len(repeated):
+        return f"column 'traj_id' repeats {repeated.iloc[0]!r}"
+    return ""
 
 
 def read_poses(root: str | Path, traj_id: str) -> pd.DataFrame:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pyarrow as pa
@@ -11,6 +12,7 @@ import pytest
 from manifest_fixtures import walking_store
 
 from gemnav_data.cli import main
+from gemnav_data.framestore import INDEX_FILE
 from gemnav_data.manifest import META_KEY
 
 
@@ -119,3 +121,31 @@ def test_a_damaged_marker_is_redone_and_another_named(make_bag, tmp_path: Path,
     line = text.strip().splitlines()[-1]
     assert str(markers / "b.json") in line and "column 'n_frames'" in line
     assert "Traceback" not in text
+
+
+@pytest.mark.parametrize("how, needle", [
+    ("escape", "column 'traj_id' holds '../outside', not a trajectory folder name"),
+    ("n_frames", "column 'n_frames' must be"),
+    ("repeat", "column 'traj_id' repeats"),
+])
+def test_a_damaged_index_is_one_line(built: tuple[Path, Path], tmp_path: Path, capsys,
+                                     how: str, needle: str) -> None:
+    import pandas as pd
+
+    store, manifest = built
+    copy = tmp_path / "scand"
+    shutil.copytree(store, copy)
+    index = pd.read_parquet(copy / INDEX_FILE)
+    if how == "escape":  # a trajectory folder outside the store, with a poses table
+        shutil.copytree(copy / index.loc[0, "traj_id"], tmp_path / "outside")
+        index.loc[0, "traj_id"] = "../outside"
+    elif how == "n_frames":
+        index["n_frames"] = index["n_frames"].astype(str)
+    else:
+        index.loc[1, "traj_id"] = index.loc[0, "traj_id"]
+    index.to_parquet(copy / INDEX_FILE)
+    for argv in (["validate", manifest, "--frames", copy],
+                 ["build", "--frames", copy, "--out", tmp_path / "m.parquet"]):
+        rc, text = run(capsys, *argv)
+        assert rc == 2 and f"{copy / INDEX_FILE}: {needle}" in text, text
+        assert "Traceback" not in text and len(text.strip().splitlines()) == 1
