@@ -93,17 +93,17 @@ def _stats(values: np.ndarray) -> dict[str, float | int]:
             "mean": float(v.mean()), "p95": float(q[3]), "max": float(q[4])}
 
 
-def waypoint_array(df: pd.DataFrame) -> np.ndarray:
+def waypoint_array(df: pd.DataFrame, source: str | Path = "manifest") -> np.ndarray:
     """Waypoints as a float array (rows, 8, 2); NaN where a row has none."""
     out = np.full((len(df), 8, 2), np.nan, dtype=np.float64)
     has = df["waypoints"].notna().to_numpy()
     if has.any():
         values = list(df.loc[has, "waypoints"])
-        bad = next((i for i, v in zip(np.flatnonzero(has), values, strict=True) if len(v) != 16),
-                   None)
-        if bad is not None:
-            raise GemNavDataError(f"column 'waypoints' row {bad} holds {len(values[bad])} values, "
-                                  "not 16 (8 waypoints x, y); rebuild the manifest")
+        rows = np.flatnonzero(has)
+        for row, v in zip(rows, values, strict=True):
+            if len(v) != 16:
+                raise GemNavDataError(f"{source}: column 'waypoints' row {row} holds {len(v)} "
+                                      "values, not 16 (8 waypoints x, y); rebuild the manifest")
         out[has] = np.stack(values).reshape(-1, 8, 2)
     return out
 
@@ -120,7 +120,7 @@ def summarize(path: str | Path) -> dict[str, Any]:
                                 for t in TARGETS}
             for m in MODALITIES
         }
-    wp = waypoint_array(df)
+    wp = waypoint_array(df, path)
     traj = df["target"].to_numpy() == "trajectory"
     final = wp[traj, -1, :]
     per_split = {

@@ -39,6 +39,10 @@ def damaged(manifest: Path, out: Path, how: str) -> Path:
     elif how == "wrong_type":
         i = tab.schema.get_field_index("split")
         tab = tab.set_column(i, "split", pa.array(range(tab.num_rows), pa.int64()))
+    elif how == "short_waypoints":  # a plain list column (allowed) with 4 values, not 16
+        i = tab.schema.get_field_index("waypoints")
+        tab = tab.set_column(i, "waypoints", pa.array([[0.5] * 4] * tab.num_rows,
+                                                      pa.list_(pa.float32())))
     elif how == "bad_blob":
         meta[META_KEY] = b'{"schema_version": 1, "config": '
     elif how == "blob_not_object":
@@ -62,6 +66,7 @@ def damaged(manifest: Path, out: Path, how: str) -> Path:
 CASES = {  # how -> (what the message names, which commands read that part)
     "missing_column": ("column 'target' is missing", ("inspect", "validate")),
     "wrong_type": ("column 'split' holds integer, not string", ("inspect", "validate")),
+    "short_waypoints": ("column 'waypoints' row 0 holds 4 values, not 16", ("inspect",)),
     "bad_blob": ("damaged 'gemnav' metadata (not JSON", ("inspect", "validate")),
     "blob_not_object": ("a JSON list, not an object", ("inspect", "validate")),
     "config_wrong_type": ("sigma_frames = 'x': must be an integer", ("validate",)),
