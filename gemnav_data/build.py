@@ -132,7 +132,7 @@ def check_config_values(values: dict[str, Any], source: str) -> dict[str, Any]:
     """Types and ranges of every setting given (recipe, flags or a manifest's metadata)."""
     out, problems = check_settings(BuildConfig, values, BUILD_RANGES)
     if problems:
-        raise GemNavDataError(f"{source}: invalid build config:\n  - " + "\n  - ".join(problems))
+        raise GemNavDataError(f"{source}: invalid build config: " + "; ".join(problems))
     return out
 
 
@@ -156,7 +156,7 @@ def resolve_config(cfg: BuildConfig, store: FrameStore) -> BuildConfig:
         problems.append(f"the recipe is for corpus {cfg.corpus!r} but --frames is {store.root} "
                         f"(corpus {store.corpus!r}); pass --frames FRAMES/{cfg.corpus}")
     if problems:
-        raise GemNavDataError("invalid build config:\n  - " + "\n  - ".join(problems))
+        raise GemNavDataError("invalid build config: " + "; ".join(problems))
     profile = load_profile(cfg.profile or store.corpus)
     return replace(
         cfg, corpus=store.corpus, profile=cfg.profile or profile.name,
@@ -397,7 +397,7 @@ def config_from_args(args: argparse.Namespace) -> BuildConfig:
     cfg = BuildConfig(**values)  # the settings that passed; validate() checks how they combine
     problems += bad + cfg.validate()
     if problems:
-        raise GemNavDataError("invalid build config:\n  - " + "\n  - ".join(problems))
+        raise GemNavDataError("invalid build config: " + "; ".join(problems))
     return cfg
 
 

@@ -139,5 +139,5 @@ def profile_from_dict(raw: dict[str, Any], source: str = "<dict>") -> CorpusProf
         CorpusProfile, {k: raw[k] for k in _PROFILE_KEYS if k in raw}, PROFILE_RANGES)
     problems += bad_values
     if problems:
-        raise GemNavDataError(f"{source}: invalid corpus profile:\n  - " + "\n  - ".join(problems))
+        raise GemNavDataError(f"{source}: invalid corpus profile: " + "; ".join(problems))
     return CorpusProfile(robots=tuple(robots), source_file=source, **kwargs)

@@ -131,7 +131,8 @@ def test_absurd_profile_settings_are_a_named_error(make_bag, tmp_path: Path, cap
                        'image_topics = ["/image_raw/compressed"]\npose_topics = ["/odom"]\n')
     rc, text = extract(capsys, tmp_path / "frames", bag, "--profile", profile)
     assert rc == 2
-    assert f"{profile}: invalid corpus profile" in text and f"  - {key} = " in text
+    assert f"{profile}: invalid corpus profile" in text and f" {key} = " in text
+    assert len(text.strip().splitlines()) == 1
     assert "Traceback" not in text and not (tmp_path / "frames").exists()
 
 

@@ -39,7 +39,8 @@ def test_bad_recipe_values_are_named_before_work(store: Path, tmp_path: Path, ca
     out = tmp_path / "m.parquet"
     rc, text = build(capsys, store, out, "--recipe", str(recipe))
     key = line.split(" ")[0]
-    assert rc == 2 and f"{recipe}: invalid build config" in text and f"  - {key} = " in text
+    assert rc == 2 and f"{recipe}: invalid build config" in text and f" {key} = " in text
+    assert len(text.strip().splitlines()) == 1
     assert "Traceback" not in text and not out.exists()
 
 
@@ -53,7 +54,8 @@ def test_bad_flag_values_are_named_before_work(store: Path, tmp_path: Path, caps
     key = {"--mix": "mix", "--behind-x": "behind_x_m", "--history": "history",
            "--d-max": "d_max_m", "--goal-radius": "goal_radius_m",
            "--val-frac": "val_frac"}[flags[0]]
-    assert rc == 2 and f"  - {key} = " in text and not out.exists()
+    assert rc == 2 and f" {key} = " in text
+    assert len(text.strip().splitlines()) == 1 and not out.exists()
 
 
 def test_every_problem_at_once_and_good_values_pass() -> None:
