@@ -46,7 +46,8 @@ from gemnav_data.profiles import CorpusProfile, load_profile
 from gemnav_data.sync import choose_stamps, decimate, interpolate, sort_dedupe
 from gemnav_data.trajectory import SegmentConfig, path_length_m, segment
 
-EXTRACT_VERSION = 1
+# 2: the decimation grid restarts after every time gap; lying JPEG headers are corrupt.
+EXTRACT_VERSION = 2
 MARKER_DIR = ".gemnav-bags"
 LOCK_FILE = ".gemnav-lock"  # held (flock) by the one extract writing into a corpus folder
 SPOOL_PREFIX = f"{fs.TMP_PREFIX}spool-"
