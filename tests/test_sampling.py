@@ -31,7 +31,10 @@ def brute_first(
     p: sampling.Poses, base: int, first: int, last: int, thr2: float, inclusive: bool
 ) -> int:
     for j in range(first, last + 1):
-        d2 = (p.x_m[j] - p.x_m[base]) ** 2 + (p.y_m[j] - p.y_m[base]) ** 2
+        # dx*dx, not dx**2: numpy's scalar power can differ from the product in the last bit,
+        # and the exact-tie cases below compare squared distances bit for bit.
+        dx, dy = p.x_m[j] - p.x_m[base], p.y_m[j] - p.y_m[base]
+        d2 = dx * dx + dy * dy
         if d2 >= thr2 if inclusive else d2 > thr2:
             return j
     return -1
