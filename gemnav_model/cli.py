@@ -48,6 +48,11 @@ def _train_parser() -> argparse.ArgumentParser:
                 default=None,
                 help=f"{helps.get(name, '')} (repeat or comma-separate; default {defaults[name]})",
             )
+        elif typ is bool:  # --x / --no-x: a string such as "no" is never taken as true
+            text = f"{helps.get(name, '')} (default {defaults[name]!r})"
+            p.add_argument(
+                flag, dest=name, action=argparse.BooleanOptionalAction, default=None, help=text
+            )
         else:
             conv: Callable[[str], Any] = typ
             text = f"{helps.get(name, '')} (default {defaults[name]!r})"

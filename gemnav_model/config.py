@@ -10,6 +10,7 @@ phase recipe serves the h = 0, 2 and 4 chains.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
@@ -18,6 +19,7 @@ from gemnav_data.recipes import read_toml
 from gemnav_model.errors import GemNavModelError
 from gemnav_model.images import CROP_MODES
 from gemnav_model.loading import SOFT_TOKEN_BUDGETS
+from gemnav_model.loss import LOSS_WEIGHTINGS
 
 
 @dataclass(frozen=True)
@@ -36,21 +38,29 @@ class TrainConfig:
     steps: int = 40_000  # optimiser steps (fixed budget)
     grad_accum: int = 1  # micro-batches (of 1 sample) per optimiser step
     lr: float = 1e-4  # AdamW peak learning rate
-    warmup_steps: int = 500  # linear warm-up from 0 to lr, then constant
+    warmup_steps: int = 500  # linear warm-up from 0 to lr, then the schedule
+    schedule: str = "constant"  # after warm-up: constant (paper) | linear | cosine decay to 0
     weight_decay: float = 0.0  # AdamW weight decay (the paper gives none)
     max_grad_norm: float = 1.0  # gradient clipping (0 disables)
     lambda_aux: float = 0.1  # weight of the soft-decoded regression loss (0: CE only)
+    loss_weighting: str = "token"  # token (paper: CE mean over a row's tokens) | row (by length)
+    max_bad_steps: int = 0  # steps with a non-finite loss/gradient skipped before the run stops
     lora_rank: int = 32  # LoRA r
     lora_alpha: int = 16  # LoRA alpha
     lora_dropout: float = 0.0  # LoRA dropout
     init_adapter: str = ""  # warm start from this run folder's adapter (fresh optimiser)
+    allow_parent_mismatch: bool = False  # warm start from a parent with other inputs (recorded)
     history: int = -1  # history depth h; -1 takes it from the manifest
     crop: str = "stretch"  # stretch | top | center (appendix "Crop-mode ablation")
     image_size: int = 224  # square input size, pixels
     max_soft_tokens: int = 0  # image-token budget (70/140/280/560/1120); 0: the model folder's
     seed: int = 0  # data order and LoRA init
     save_every: int = 1000  # resumable checkpoint every N steps (0: only at the end)
-    log_every: int = 10  # metrics.jsonl line every N steps
+    keep_checkpoints: int = 2  # newest checkpoints kept (each holds an evaluable adapter)
+    log_every: int = 10  # metrics.jsonl line every N steps (window means since the last line)
+    val_every: int = 0  # validation loss every N steps on a fixed val sample (0: never)
+    val_samples: int = 32  # size of that seeded sample of the manifests' val split
+    tensorboard: bool = False  # also write TensorBoard event files to RUN_DIR/tensorboard
     num_workers: int = 2  # DataLoader worker processes
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     dtype: str = "auto"  # auto (bf16 on GPU, fp32 on CPU) | float32 | bfloat16
@@ -60,6 +70,32 @@ class TrainConfig:
         d = dataclasses.asdict(self)
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
+
+SCHEDULES = ("constant", "linear", "cosine")
+
+# Values past these are typos or attacks (``--history 1000000`` would allocate gigabytes), not
+# experiments; each is well above anything the paper's runs use.
+UPPER_BOUNDS: dict[str, float] = {
+    "steps": 10_000_000,
+    "grad_accum": 4096,
+    "lr": 1.0,
+    "warmup_steps": 10_000_000,
+    "weight_decay": 10.0,
+    "max_grad_norm": 1e6,
+    "lambda_aux": 1000.0,
+    "max_bad_steps": 1000,
+    "lora_rank": 1024,
+    "lora_alpha": 65536,
+    "history": 64,
+    "image_size": 4096,
+    "seed": 2**32 - 1,
+    "save_every": 10_000_000,
+    "keep_checkpoints": 10_000,
+    "log_every": 10_000_000,
+    "val_every": 10_000_000,
+    "val_samples": 100_000,
+    "num_workers": 256,
+}
 
 FIELD_TYPES: dict[str, Any] = dict(get_type_hints(TrainConfig))
 VALID_KEYS = tuple(FIELD_TYPES)
@@ -87,14 +123,24 @@ def _coerce(key: str, value: Any, problems: list[str], where: str) -> Any:
             problems.append(f"{where}{key}: expected a list, got {value!r}")
             return None
         try:
-            return tuple(
+            out = tuple(
                 inner(x.strip()) if isinstance(x, str) else inner(x) for x in items if x != ""
             )
         except (TypeError, ValueError):
             problems.append(f"{where}{key}: expected a list of {inner.__name__}, got {value!r}")
             return None
+        if inner is float and not all(math.isfinite(x) for x in out):
+            problems.append(f"{where}{key}: every value must be finite, got {value!r}")
+            return None
+        return out
     if typ is float and isinstance(value, int | float) and not isinstance(value, bool):
+        if not math.isfinite(value):
+            problems.append(f"{where}{key}: must be a finite number, got {value!r}")
+            return None
         return float(value)
+    if typ is bool and not isinstance(value, bool):
+        problems.append(f"{where}{key}: expected true or false (a TOML boolean), got {value!r}")
+        return None
     if not isinstance(value, typ) or (typ is int and isinstance(value, bool)):
         problems.append(f"{where}{key}: expected {typ.__name__}, got {value!r}")
         return None
@@ -157,6 +203,10 @@ def validate(cfg: TrainConfig) -> None:
     for key in (
         "warmup_steps",
         "save_every",
+        "val_every",
+        "val_samples",
+        "max_bad_steps",
+        "seed",
         "num_workers",
         "lora_dropout",
         "weight_decay",
@@ -167,6 +217,21 @@ def validate(cfg: TrainConfig) -> None:
             p.append(f"{key}: must be >= 0, got {getattr(cfg, key)}")
     if cfg.lr <= 0:
         p.append(f"lr: must be > 0, got {cfg.lr}")
+    for key, top in UPPER_BOUNDS.items():
+        if getattr(cfg, key) > top:
+            p.append(f"{key}: {getattr(cfg, key)} is beyond the plausible maximum {top}")
+    if cfg.lora_dropout >= 1:
+        p.append(f"lora_dropout: must be < 1, got {cfg.lora_dropout}")
+    if cfg.schedule not in SCHEDULES:
+        p.append(f"schedule: one of {' | '.join(SCHEDULES)}, got {cfg.schedule!r}")
+    if cfg.loss_weighting not in LOSS_WEIGHTINGS:
+        p.append(
+            f"loss_weighting: one of {' | '.join(LOSS_WEIGHTINGS)}, got {cfg.loss_weighting!r}"
+        )
+    if cfg.keep_checkpoints < 1:
+        p.append(f"keep_checkpoints: must be >= 1, got {cfg.keep_checkpoints}")
+    if cfg.val_every and cfg.val_samples < 1:
+        p.append(f"val_samples: must be >= 1 with val_every, got {cfg.val_samples}")
     if cfg.lora_rank < 1 or cfg.lora_alpha <= 0:
         p.append(f"lora_rank/lora_alpha: must be positive, got {cfg.lora_rank}/{cfg.lora_alpha}")
     if cfg.history < -1:

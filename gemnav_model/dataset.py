@@ -20,9 +20,12 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 import torch
 from torch.utils.data import Dataset
 
+from gemnav_data.errors import GemNavDataError
 from gemnav_data.framestore import INDEX_FILE, FrameStore, frame_name, open_store
 from gemnav_data.manifest import (
     IMAGE_MODALITIES,
@@ -58,6 +61,74 @@ def resolve_store(frames: str | Path | Sequence[str | Path], corpus: str) -> Fra
     )
 
 
+# The columns this dataset reads, and the Arrow type family each must have.
+NEEDED_COLUMNS: dict[str, str] = {
+    "sample_id": "integer",
+    "corpus": "string",
+    "traj_id": "string",
+    "split": "string",
+    "t": "integer",
+    "history": "list",
+    "goal_traj_id": "string",
+    "goal_t": "integer",
+    "modality": "integer",
+    "target": "string",
+    "waypoints": "list",
+    "goal_xy": "list",
+    "flip": "bool",
+    "eval_subset": "bool",
+}
+_TYPE_CHECKS = {
+    "integer": pa.types.is_integer,
+    "string": lambda t: pa.types.is_string(t) or pa.types.is_large_string(t),
+    "list": lambda t: (
+        pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t)
+    ),
+    "bool": pa.types.is_boolean,
+}
+
+
+def read_checked(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """``read_manifest`` after a schema check: a missing column, a column of the wrong type or
+    an unreadable metadata blob is one error naming the file and the column."""
+    try:
+        schema = pq.read_schema(path)
+    except FileNotFoundError:
+        raise GemNavModelError(f"{path}: manifest not found") from None
+    except Exception as exc:
+        raise GemNavModelError(f"{path}: not a readable Parquet file ({exc})") from None
+    problems = []
+    for name, family in NEEDED_COLUMNS.items():
+        if name not in schema.names:
+            problems.append(f"column {name!r} is missing")
+        elif not _TYPE_CHECKS[family](schema.field(name).type):
+            problems.append(
+                f"column {name!r} has type {schema.field(name).type}, expected {family}"
+            )
+    if problems:
+        raise GemNavModelError(
+            f"{path}: not a usable GemNav manifest: {'; '.join(problems)}; rebuild it with "
+            "`gemnav-data build`"
+        )
+    try:
+        df, meta = read_manifest(path)
+    except GemNavModelError:
+        raise
+    except GemNavDataError as exc:
+        raise GemNavModelError(str(exc)) from None
+    except (ValueError, TypeError, UnicodeDecodeError) as exc:  # a damaged metadata blob
+        raise GemNavModelError(
+            f"{path}: its 'gemnav' metadata is not valid JSON ({exc}); rebuild it with "
+            "`gemnav-data build`"
+        ) from None
+    if not isinstance(meta, dict):
+        raise GemNavModelError(
+            f"{path}: its 'gemnav' metadata is {type(meta).__name__}, not a JSON object; "
+            "rebuild it with `gemnav-data build`"
+        )
+    return df, meta
+
+
 class ManifestDataset(Dataset):
     """Rows of one manifest (optionally one split) as tokenized examples."""
 
@@ -76,7 +147,7 @@ class ManifestDataset(Dataset):
         if crop not in CROP_MODES:
             raise GemNavModelError(f"crop mode must be one of {CROP_MODES}, got {crop!r}")
         self.manifest = Path(manifest)
-        df, self.meta = read_manifest(self.manifest)
+        df, self.meta = read_checked(self.manifest)
         if split is not None:
             df = df[df["split"] == split].reset_index(drop=True)
         if len(df) == 0:
@@ -193,7 +264,16 @@ class ManifestDataset(Dataset):
         wp = self.waypoints[i] if self.has_wp[i] else None
         return self.token_map.target_ids(str(self.target[i]), wp)
 
-    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        """One example; a frame that cannot be decoded gives ``{"error": one line}`` instead of
+        raising, so the trainer reports it as one line naming the frame rather than as a
+        DataLoader worker's traceback (``monitor.raise_item_error``)."""
+        try:
+            return self.example(i)
+        except GemNavModelError as exc:
+            return {"error": f"{self.manifest} row {i} (sample_id {int(self.sample_id[i])}): {exc}"}
+
+    def example(self, i: int) -> dict[str, torch.Tensor]:
         ex = encode(self.prompt_inputs(i), self.token_map, self.processor, self.target_ids(i))
         ex["is_trajectory"] = torch.tensor(self.target[i] == TARGET_TRAJECTORY)
         ex["waypoints"] = torch.as_tensor(self.waypoints[i], dtype=torch.float32)
@@ -201,13 +281,16 @@ class ManifestDataset(Dataset):
         return ex
 
 
-def collate_single(batch: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
-    """Batch of one (batch 1 per device): add the batch axis; images stay one row per image."""
+def collate_single(batch: list[dict[str, Any]]) -> dict[str, Any]:
+    """Batch of one (batch 1 per device): add the batch axis; images stay one row per image.
+    An item that failed to load (``{"error": ...}``) passes through unchanged."""
     if len(batch) != 1:
         raise GemNavModelError(
             f"the trainer uses batch 1 per device (accumulate for more), got {len(batch)}"
         )
     ex = batch[0]
+    if "error" in ex:
+        return ex
     out = {
         k: v.unsqueeze(0) for k, v in ex.items() if k not in ("pixel_values", "image_position_ids")
     }

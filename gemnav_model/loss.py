@@ -7,6 +7,15 @@ each of the 16 value positions of a trajectory row through the 64 value-bin logi
 (softmax, expectation over bin centres) and takes the mean squared error against the true
 continuous waypoint values: 1/(2N) sum_k sum_a (a_hat - a)^2 per row, averaged over the rows.
 Stop rows contribute to the cross-entropy only.
+
+Loss weighting of the cross-entropy (``loss_weighting``):
+
+- ``token`` (the paper's token-mean CE, default): the mean over the supervised tokens of the
+  batch. With batch 1 that is one row's mean, so each row weighs the same and a 3-token stop
+  row's tokens weigh 18/3 = 6x an 18-token trajectory row's.
+- ``row``: each row's CE is the sum of its token losses divided by the trajectory target length
+  (18), i.e. rows weigh by their length and every supervised token weighs the same whatever row
+  it is in: a stop row then counts 3/18 of a trajectory row.
 """
 
 from __future__ import annotations
@@ -18,9 +27,10 @@ from torch.nn import functional
 
 from gemnav_model.errors import GemNavModelError
 from gemnav_model.prompt import IGNORE_INDEX
-from gemnav_model.tokens import N_VALUES, TokenMap, soft_decode_torch
+from gemnav_model.tokens import N_VALUES, TRAJECTORY_LEN, TokenMap, soft_decode_torch
 
 LAMBDA_AUX = 0.1
+LOSS_WEIGHTINGS = ("token", "row")
 
 
 @dataclass(frozen=True)
@@ -73,19 +83,24 @@ def aux_loss(
     return functional.mse_loss(predicted, truth)
 
 
-def ce_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-    """Mean token cross-entropy over the supervised positions of the kept logits."""
+def ce_loss(logits: torch.Tensor, labels: torch.Tensor, weighting: str = "token") -> torch.Tensor:
+    """Token cross-entropy over the supervised positions of the kept logits, weighted as the
+    module docstring says (``token``: their mean; ``row``: per row sum / 18, mean over rows)."""
+    if weighting not in LOSS_WEIGHTINGS:
+        raise GemNavModelError(f"loss weighting {weighting!r}: use one of {LOSS_WEIGHTINGS}")
     targets = shifted_targets(labels, logits.shape[1])
     n_sup = int((targets != IGNORE_INDEX).sum())
     if n_sup != int((labels != IGNORE_INDEX).sum()):
         raise GemNavModelError(
             "kept logits do not cover every supervised position; keep more logits"
         )
-    return functional.cross_entropy(
-        logits[:, :-1].float().reshape(-1, logits.shape[-1]),
-        targets.reshape(-1),
-        ignore_index=IGNORE_INDEX,
-    )
+    flat_logits = logits[:, :-1].float().reshape(-1, logits.shape[-1])
+    if weighting == "token":
+        return functional.cross_entropy(flat_logits, targets.reshape(-1), ignore_index=IGNORE_INDEX)
+    per_token = functional.cross_entropy(
+        flat_logits, targets.reshape(-1), ignore_index=IGNORE_INDEX, reduction="none"
+    ).reshape(targets.shape)
+    return (per_token.sum(dim=1) / TRAJECTORY_LEN).mean()
 
 
 def total_loss(
@@ -95,8 +110,9 @@ def total_loss(
     waypoints_m: torch.Tensor,
     token_map: TokenMap,
     lambda_aux: float = LAMBDA_AUX,
+    weighting: str = "token",
 ) -> LossParts:
-    ce = ce_loss(logits, labels)
+    ce = ce_loss(logits, labels, weighting)
     # Computed (and logged) even at lambda_aux = 0, so the no-aux ablation reports it too.
     aux = aux_loss(logits, labels, is_trajectory, waypoints_m, token_map)
     return LossParts(loss=ce + lambda_aux * aux, ce=ce, aux=aux)

@@ -174,8 +174,44 @@ def run_token_map(info: dict[str, Any], run_dir: str | Path) -> TokenMap:
     return TokenMap.from_json(info["token_map"], source=f"{run_dir}/{RUN_INFO_FILE}")
 
 
+def refuse_out_inside_inputs(
+    out: str | Path, inputs: list[tuple[str, str | Path]], flag: str = "--out"
+) -> None:
+    """Refuse an output folder that is, or lies inside, something the command reads (a manifest,
+    frame store, recipe, adapter or run folder, model folder): writing there, with --overwrite
+    or not, could replace or delete the input. Symlinks are resolved on both sides."""
+    o = Path(out).resolve()
+    for what, path in inputs:
+        r = Path(path).resolve()
+        if o == r or r in o.parents:
+            where = "is" if o == r else "lies inside"
+            raise GemNavModelError(
+                f"{flag} {out} {where} the {what} {path} that this command reads; writing there "
+                f"could replace or delete it (--overwrite or not): pick an output folder outside it"
+            )
+
+
+PARENT_KEYS = ("crop", "image_size", "max_soft_tokens", "history")
+
+
+def parent_mismatches(
+    info: dict[str, Any], run_dir: str | Path, token_map: TokenMap, now: dict[str, Any]
+) -> list[str]:
+    """How a warm-start parent's inputs differ from this phase's: its token map, crop, image
+    size, soft-token budget and history depth (``now`` holds the last four)."""
+    out = []
+    try:
+        token_map.check_same(run_token_map(info, run_dir), f"{run_dir}")
+    except GemNavModelError as exc:
+        out.append(f"token map: {exc}")
+    for key in PARENT_KEYS:
+        if info.get(key) != now[key]:
+            out.append(f"{key}: parent {info.get(key)!r}, this phase {now[key]!r}")
+    return out
+
+
 def check_compatible(
-    run_dir: str | Path, base_fingerprint: str, token_map: TokenMap
+    run_dir: str | Path, base_fingerprint: str, token_map: TokenMap | None
 ) -> dict[str, Any]:
     """Refuse a run trained on another base model or with another token mapping."""
     info = read_run_info(run_dir)
@@ -186,5 +222,6 @@ def check_compatible(
             f"{base.get('fingerprint')}), the model given has fingerprint {base_fingerprint}; "
             "load the same base model folder"
         )
-    token_map.check_same(run_token_map(info, run_dir), f"{run_dir}")
+    if token_map is not None:
+        token_map.check_same(run_token_map(info, run_dir), f"{run_dir}")
     return info

@@ -11,6 +11,7 @@ DDP rank r of W takes global positions r, r + W, r + 2W, ... (``shard``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -56,3 +57,22 @@ def shard(order: np.ndarray, rank: int, world_size: int) -> np.ndarray:
     if world_size < 1 or not 0 <= rank < world_size:
         raise GemNavModelError(f"rank {rank} outside world size {world_size}")
     return order[rank::world_size]
+
+
+def lr_factor(step: int, warmup_steps: int, total_steps: int = 0, kind: str = "constant") -> float:
+    """Learning-rate multiplier for optimiser step ``step`` (0-based; step 0 is already > 0).
+
+    Linear warm-up over the first ``warmup_steps`` steps, then ``constant`` (the paper's runs:
+    it gives no decay), or ``linear`` / ``cosine`` decay from 1 at the end of warm-up to 0 at
+    ``total_steps``.
+    """
+    if warmup_steps > 0 and step < warmup_steps:
+        return (step + 1) / warmup_steps
+    if kind == "constant" or total_steps <= warmup_steps:
+        return 1.0
+    frac = min(1.0, (step - warmup_steps) / (total_steps - warmup_steps))
+    if kind == "linear":
+        return 1.0 - frac
+    if kind == "cosine":
+        return 0.5 * (1.0 + math.cos(math.pi * frac))
+    raise GemNavModelError(f"schedule {kind!r}: use constant, linear or cosine")

@@ -314,3 +314,51 @@ def _ensure_atomic(tokenizer: Any, tokens: list[str], source: str) -> None:
                 f"{source}: reserved tokens such as {still[0]} do not tokenize to a single id; "
                 "the tokenizer is not usable for GemNav prompts"
             )
+
+
+# A bin row closer to another than this fraction of the median row norm is "near-identical".
+SEPARATION_WARN = 0.01
+
+
+def bin_separation(rows: Any) -> dict[str, Any]:
+    """How far apart the 64 value-bin token embeddings are (``(64, d)`` rows, any array).
+
+    The reserved ``<unusedN>`` rows are never trained (LoRA leaves embeddings frozen): if the
+    base model's rows are near-identical, the bins cannot be told apart in the input and the
+    tied output head. Returns the minimum and median pairwise Euclidean distance, the median
+    row norm, the largest cosine similarity, the closest pair and ``distinct`` (min distance
+    >= ``SEPARATION_WARN`` x median norm).
+    """
+    e = np.asarray(rows, np.float64)
+    norms = np.linalg.norm(e, axis=1)
+    sq = np.sum(e * e, axis=1)
+    dist = np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2 * e @ e.T, 0.0))
+    unit = e / np.maximum(norms, 1e-30)[:, None]
+    cos = unit @ unit.T
+    iu = np.triu_indices(len(e), k=1)
+    k = int(np.argmin(dist[iu]))
+    median_norm = float(np.median(norms))
+    min_dist = float(dist[iu][k])
+    return {
+        "min_pairwise_distance": min_dist,
+        "median_pairwise_distance": float(np.median(dist[iu])),
+        "median_norm": median_norm,
+        "max_cosine": float(np.max(cos[iu])),
+        "closest_bins": [int(iu[0][k]), int(iu[1][k])],
+        "distinct": bool(median_norm > 0 and min_dist >= SEPARATION_WARN * median_norm),
+    }
+
+
+def separation_message(s: dict[str, Any]) -> str:
+    figures = (
+        f"min pairwise distance {s['min_pairwise_distance']:.4g} (bins {s['closest_bins'][0]} "
+        f"and {s['closest_bins'][1]}), median {s['median_pairwise_distance']:.4g}, median row "
+        f"norm {s['median_norm']:.4g}, max cosine {s['max_cosine']:.4f}"
+    )
+    if s["distinct"]:
+        return f"gemnav-train: value-bin token embeddings are distinguishable: {figures}"
+    return (
+        f"gemnav-train: WARNING: value-bin token embeddings are near-identical: {figures}; the "
+        f"64 <unusedN> rows are never trained, so the bins may not be told apart. Check that "
+        "--model is the intended base model and its tokenizer's <unusedN> mapping"
+    )

@@ -17,9 +17,8 @@ Order of work (every bad input is reported before the first training step):
 
 from __future__ import annotations
 
-import json
+import math
 import os
-import sys
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass
@@ -28,15 +27,18 @@ from typing import Any
 
 import numpy as np
 import torch
-from peft import set_peft_model_state_dict
+from peft import get_peft_model_state_dict, set_peft_model_state_dict
 from torch.utils.data import ConcatDataset, DataLoader
 from tqdm import tqdm
 
 from gemnav_data.framestore import write_json_atomic
 from gemnav_model import config as configmod
+from gemnav_model.card import read_metrics, write_model_card
 from gemnav_model.checkpoint import (
     STATE_FILE,
     latest_checkpoint,
+    load_state,
+    non_finite_tensors,
     save_checkpoint,
     set_rng_state,
     truncate_metrics,
@@ -54,21 +56,35 @@ from gemnav_model.lora import (
     read_adapter_config,
 )
 from gemnav_model.loss import total_loss
+from gemnav_model.monitor import (
+    TENSORBOARD_DIR,
+    Sink,
+    Window,
+    log_to_stderr,
+    peak_memory,
+    raise_item_error,
+    tensorboard_writer,
+    val_losses,
+    val_sample,
+)
 from gemnav_model.prompt import IGNORE_INDEX
 from gemnav_model.run import (
     INPUTS_KEY,
     METRICS_FILE,
     RUN_CONFIG_FILE,
     RUN_INFO_FILE,
+    RUN_INFO_VERSION,
     check_compatible,
     check_same_inputs,
     file_fingerprint,
+    parent_mismatches,
     prepare_run_dir,
+    refuse_out_inside_inputs,
     run_inputs,
     write_run_info,
 )
-from gemnav_model.schedule import sample_order, shard
-from gemnav_model.tokens import TokenMap
+from gemnav_model.schedule import lr_factor, sample_order, shard
+from gemnav_model.tokens import TokenMap, bin_separation, separation_message
 
 
 class _SimulatedKillError(Exception):
@@ -114,11 +130,6 @@ def pick_device(cfg: TrainConfig, d: Dist) -> torch.device:
     return torch.device(f"cuda:{d.local_rank}" if cfg.device == "cuda" else cfg.device)
 
 
-def lr_factor(step: int, warmup_steps: int) -> float:
-    """Linear warm-up over the first ``warmup_steps`` optimiser steps (step 0 already > 0)."""
-    return 1.0 if warmup_steps <= 0 else min(1.0, (step + 1) / warmup_steps)
-
-
 # --- checks and data (everything before the model is loaded) -----------------------------
 
 
@@ -135,12 +146,19 @@ class Prepared:
     init_dir: Path | None
     init_info: dict[str, Any] | None
     inputs: dict[str, Any]  # base model and manifest fingerprints (run.run_inputs)
+    val_datasets: list[ManifestDataset]
+    parent_mismatch: list[str]
 
 
 def prepare(
-    cfg: TrainConfig, resume: bool = False, overwrite: bool = False, d: Dist | None = None
+    cfg: TrainConfig,
+    resume: bool = False,
+    overwrite: bool = False,
+    d: Dist | None = None,
+    reads: list[tuple[str, str | Path]] | None = None,
 ) -> Prepared:
-    """All checks that need no model weights: folders, tokenizer, manifests, frames, adapter."""
+    """All checks that need no model weights: folders, tokenizer, manifests, frames, adapter.
+    ``reads``: more inputs --out must stay outside of (the recipe file)."""
     d = d or Dist()
     manifests, init_dir = configmod.resolve_paths(cfg)
     missing = [str(m) for m in manifests if not m.is_file()]
@@ -148,6 +166,18 @@ def prepare(
         raise GemNavModelError(
             f"manifests not found: {missing} (manifest_dir {cfg.manifest_dir!r})"
         )
+    refuse_out_inside_inputs(
+        cfg.out,
+        [
+            *(reads or []),
+            *(("manifest", m) for m in manifests),
+            *(("frame store", f) for f in cfg.frames),
+            ("model folder", cfg.model),
+            *([("warm-start run folder", init_dir)] if init_dir is not None else []),
+        ],
+    )
+    if cfg.tensorboard:
+        tensorboard_writer()  # the optional package is there before any work starts
     processor = load_processor(cfg.model, max_soft_tokens=cfg.max_soft_tokens or None)
     token_map = TokenMap.from_tokenizer(processor.tokenizer, source=f"{cfg.model} tokenizer")
     history = None if cfg.history < 0 else cfg.history
@@ -169,14 +199,53 @@ def prepare(
         raise GemNavModelError(
             f"manifests mix history depths {depths}: {[str(m) for m in manifests]}"
         )
+    val_datasets = []
+    if cfg.val_every:
+        for m in manifests:
+            try:
+                val_datasets.append(
+                    ManifestDataset(
+                        m,
+                        cfg.frames,
+                        processor,
+                        token_map,
+                        crop=cfg.crop,
+                        image_size=cfg.image_size,
+                        split="val",
+                        history=depths[0],
+                    )
+                )
+            except GemNavModelError as exc:
+                if "no rows with split" not in str(exc):
+                    raise
+        if not val_datasets:
+            raise GemNavModelError(
+                f"val_every {cfg.val_every}: no manifest has val rows "
+                f"({[str(m) for m in manifests]}); set --val-every 0 or use manifests with a "
+                "val split"
+            )
     base_fp = model_fingerprint(cfg.model)
     init_info = None
+    mismatch: list[str] = []
     if init_dir is not None:
         if not init_dir.is_dir():
             raise GemNavModelError(
                 f"init_adapter {cfg.init_adapter!r}: run folder {init_dir} not found"
             )
-        init_info = check_compatible(init_dir, base_fp, token_map)
+        init_info = check_compatible(init_dir, base_fp, None)
+        now = {
+            "crop": cfg.crop,
+            "image_size": cfg.image_size,
+            "max_soft_tokens": int(processor.image_processor.max_soft_tokens),
+            "history": depths[0],
+        }
+        mismatch = parent_mismatches(init_info, init_dir, token_map, now)
+        if mismatch and not cfg.allow_parent_mismatch:
+            raise GemNavModelError(
+                f"init_adapter {init_dir}: the parent was trained with other inputs than this "
+                f"phase ({'; '.join(mismatch)}); use a matching parent, or pass "
+                "--allow-parent-mismatch to warm-start anyway (recorded in gemnav.json)"
+            )
         read_adapter_config(init_dir)
     inputs = run_inputs(cfg.model, base_fp, manifests)
     out = prepare_run_dir(cfg, inputs, resume, overwrite, main=d.main)
@@ -192,6 +261,8 @@ def prepare(
         init_dir,
         init_info,
         inputs,
+        val_datasets,
+        mismatch,
     )
 
 
@@ -205,11 +276,12 @@ def train(
     overwrite: bool = False,
     stop_after: int | None = None,
     log: Any = None,
+    reads: list[tuple[str, str | Path]] | None = None,
 ) -> Path:
     """Run one phase; returns RUN_DIR. ``stop_after`` (tests) aborts after that step."""
-    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    log = log or log_to_stderr
     d = init_distributed()
-    prep = prepare(cfg, resume=resume, overwrite=overwrite, d=d)
+    prep = prepare(cfg, resume=resume, overwrite=overwrite, d=d, reads=reads)
     if d.world > 1:
         import torch.distributed as dist
 
@@ -221,6 +293,10 @@ def train(
     dtype = resolve_dtype(device, cfg.dtype)
 
     model = load_model(cfg.model, device=device, dtype=dtype)
+    embeddings: Any = model.get_input_embeddings().weight
+    separation = bin_separation(embeddings[list(prep.token_map.bin_ids)].detach().float().cpu())
+    if d.main:
+        log(separation_message(separation))
     use_ckpt = cfg.grad_checkpointing == "on" or (
         cfg.grad_checkpointing == "auto" and device.type == "cuda"
     )
@@ -245,16 +321,19 @@ def train(
         raise GemNavModelError(
             f"trainable parameters {n_train} differ from the config's {n_expected}"
         )
+    info = run_info(prep, n_train, separation)
     params = [p for p in peft_model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg.warmup_steps))
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: lr_factor(s, cfg.warmup_steps, cfg.steps, cfg.schedule)
+    )
 
     start_step = 0
     metrics_path = out / METRICS_FILE
     if resume:
         ckpt = latest_checkpoint(out)
         if ckpt is not None:
-            state = torch.load(ckpt / STATE_FILE, map_location=device, weights_only=False)
+            state = load_state(ckpt / STATE_FILE, device)
             if state.get("inputs"):
                 check_same_inputs(state["inputs"], prep.inputs, ckpt)
             set_peft_model_state_dict(peft_model, state["adapter"])
@@ -275,6 +354,15 @@ def train(
             truncate_metrics(metrics_path, start_step)
     elif d.main:
         metrics_path.write_text("")
+    sink = (
+        Sink(
+            metrics_path,
+            out / TENSORBOARD_DIR if cfg.tensorboard else None,
+            start_step + 1 if resume else None,
+        )
+        if d.main
+        else None
+    )
 
     concat: ConcatDataset[dict[str, torch.Tensor]] = ConcatDataset(prep.datasets)
     offsets = np.cumsum([0] + [len(ds) for ds in prep.datasets])[:-1]
@@ -293,6 +381,7 @@ def train(
         persistent_workers=False,
         prefetch_factor=2 if cfg.num_workers else None,
     )
+    val_picks = val_sample([len(v) for v in prep.val_datasets], cfg.val_samples, cfg.seed)
     train_model: Any = peft_model
     if d.world > 1:
         train_model = torch.nn.parallel.DistributedDataParallel(
@@ -308,13 +397,18 @@ def train(
         desc=cfg.name or out.name,
         dynamic_ncols=True,
     )
-    t_log, n_since = time.perf_counter(), 0
+    t_log = time.perf_counter()
+    window = Window()
+    skipped = 0
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
     seen: list[list[int]] = []  # [manifest index, sample_id] of each sample since the last log
     for step in range(start_step, cfg.steps):
-        lr_now = sched.get_last_lr()[0]
-        sums = torch.zeros(3, dtype=torch.float64)
+        lr_now = float(sched.get_last_lr()[0])
+        sums = torch.zeros(4, dtype=torch.float64)  # loss, ce, aux, tokens
         for micro in range(cfg.grad_accum):
             batch = next(batches)
+            raise_item_error(batch)
             k = step * cfg.grad_accum + micro  # this process's k-th sample (``mine[k]``)
             seen.append([int(mine[k, 0]), int(batch["sample_id"])])
             n_target = int((batch["labels"] != IGNORE_INDEX).sum())
@@ -331,53 +425,109 @@ def train(
                     batch["waypoints"].to(device),
                     prep.token_map,
                     cfg.lambda_aux,
+                    cfg.loss_weighting,
                 )
                 (parts.loss / cfg.grad_accum).backward()
             sums += torch.tensor(
-                [float(parts.loss.detach()), float(parts.ce.detach()), float(parts.aux.detach())],
+                [
+                    float(parts.loss.detach()),
+                    float(parts.ce.detach()),
+                    float(parts.aux.detach()),
+                    float(batch["attention_mask"].sum()),
+                ],
                 dtype=torch.float64,
             )
-        if cfg.max_grad_norm > 0:
-            torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
-        opt.step()
-        sched.step()
-        opt.zero_grad(set_to_none=True)
-        n_since += cfg.grad_accum * d.world
+        # The norm before clipping (clipping at inf measures it without changing anything).
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm or float("inf")))
         means = _mean_over_ranks(sums / cfg.grad_accum, d)
         done = step + 1
+        if not (math.isfinite(means[0]) and math.isfinite(grad_norm)):
+            skipped += 1
+            opt.zero_grad(set_to_none=True)
+            sched.step()
+            what = f"loss {means[0]} (CE {means[1]}, aux {means[2]}), gradient norm {grad_norm}"
+            if skipped > cfg.max_bad_steps:
+                bar.close()
+                raise GemNavModelError(
+                    f"{out}: step {done}: {what} is not finite; the run stops without writing "
+                    f"an adapter ({skipped} non-finite steps, --max-bad-steps "
+                    f"{cfg.max_bad_steps}). Lower --lr, raise --warmup-steps or set "
+                    "--max-grad-norm; --resume continues from the last checkpoint"
+                )
+            if d.main:
+                log(
+                    f"gemnav-train: step {done}: {what}; step skipped "
+                    f"({skipped}/{cfg.max_bad_steps})"
+                )
+        else:
+            opt.step()
+            sched.step()
+            opt.zero_grad(set_to_none=True)
+        window.add_step(means, cfg.grad_accum, grad_norm)
+        window.samples += cfg.grad_accum * d.world
+        window.tokens += round(means[3] * cfg.grad_accum * d.world)
         bar.update(1)
         bar.set_postfix(loss=f"{means[0]:.4f}")
         if done % cfg.log_every == 0 or done == cfg.steps:
             rank_samples = _gather_over_ranks(seen, d)  # every rank takes part
             seen = []
             now = time.perf_counter()
-            if d.main:
-                row = {
-                    "step": done,
-                    "loss": means[0],
-                    "loss_ce": means[1],
-                    "loss_aux": means[2],
-                    "lr": lr_now,
-                    "samples_per_s": n_since / max(now - t_log, 1e-9),
-                    # per process: the [manifest index, sample_id] it trained on since the last
-                    # line, so each rank's share of the data can be read back
-                    "samples": rank_samples,
-                }
-                with metrics_path.open("a") as f:
-                    f.write(json.dumps(row) + "\n")
-            t_log, n_since = now, 0
+            if sink is not None:
+                mem, mem_kind = peak_memory(device)
+                row = window.row(done, lr_now, now - t_log)
+                row.update(peak_mem_gib=mem, peak_mem_kind=mem_kind, skipped_steps=skipped)
+                # per process: the [manifest index, sample_id] it trained on since the last
+                # line, so each rank's share of the data can be read back
+                row["samples"] = rank_samples
+                sink.write(row)
+            window.reset()
+            t_log = now
+        if cfg.val_every and done % cfg.val_every == 0:
+            if sink is not None:
+                vals = val_losses(
+                    peft_model,
+                    prep.val_datasets,
+                    val_picks,
+                    device,
+                    dtype,
+                    prep.token_map,
+                    cfg.lambda_aux,
+                    cfg.loss_weighting,
+                )
+                sink.write({"step": done, **vals, "val_samples": len(val_picks)})
+            t_log = time.perf_counter()  # validation time is not training throughput
         if cfg.save_every and done % cfg.save_every == 0 and done < cfg.steps and d.main:
             save_checkpoint(
-                out, done, peft_model, opt, sched, done * cfg.grad_accum, d.world, prep.inputs
+                out,
+                done,
+                peft_model,
+                opt,
+                sched,
+                done * cfg.grad_accum,
+                d.world,
+                prep.inputs,
+                run_info=info,
+                keep=cfg.keep_checkpoints,
             )
         if stop_after is not None and done >= stop_after:
             bar.close()
             raise _SimulatedKillError(f"stopped after step {done}")
     bar.close()
+    if sink is not None:
+        sink.close()
     if d.main:
+        adapter = get_peft_model_state_dict(peft_model)
+        bad = non_finite_tensors(adapter)
+        if bad:
+            raise GemNavModelError(
+                f"{out}: after step {cfg.steps} the adapter holds non-finite values ({len(bad)} "
+                f"tensors, first {bad[0]}); no adapter written. Lower --lr or raise "
+                "--warmup-steps"
+            )
         peft_model.save_pretrained(str(out))
-        write_run_info(out, run_info(prep, n_train))
-        log(f"gemnav-train: wrote adapter and {RUN_INFO_FILE} to {out}")
+        write_run_info(out, info)
+        write_model_card(out, {"version": RUN_INFO_VERSION, **info}, read_metrics(metrics_path))
+        log(f"gemnav-train: wrote adapter, {RUN_INFO_FILE} and README.md (model card) to {out}")
     if d.world > 1:
         import torch.distributed as dist
 
@@ -408,8 +558,18 @@ def _mean_over_ranks(values: torch.Tensor, d: Dist) -> list[float]:
     return [float(v) for v in values]
 
 
-def run_info(prep: Prepared, n_trainable: int) -> dict[str, Any]:
+def run_info(
+    prep: Prepared, n_trainable: int, separation: dict[str, Any] | None = None
+) -> dict[str, Any]:
     cfg = prep.cfg
+    parent = prep.init_info or {}
+    phase = {
+        "name": cfg.name or prep.out.name,
+        "steps": cfg.steps,
+        "manifests": [m.name for m in prep.manifests],
+        "init_adapter": parent.get("name"),
+        "schedule": cfg.schedule,
+    }
     return {
         "name": cfg.name or prep.out.name,
         "config": cfg.as_dict(),
@@ -434,7 +594,15 @@ def run_info(prep: Prepared, n_trainable: int) -> dict[str, Any]:
         ],
         "init_adapter": None
         if prep.init_dir is None
-        else {"path": str(prep.init_dir.resolve()), "name": (prep.init_info or {}).get("name")},
+        else {
+            "path": str(prep.init_dir.resolve()),
+            "name": parent.get("name"),
+            "mismatch_allowed": prep.parent_mismatch,
+        },
+        "phases": [*parent.get("phases", []), phase],
+        "schedule": cfg.schedule,
+        "loss_weighting": cfg.loss_weighting,
+        "bin_embeddings": separation,
         "lora": {
             "rank": cfg.lora_rank,
             "alpha": cfg.lora_alpha,

@@ -28,6 +28,7 @@ from gemnav_model.errors import GemNavModelError
 from gemnav_model.loading import load_model
 from gemnav_model.lora import LoraSettings, apply_lora
 from gemnav_model.loss import total_loss
+from gemnav_model.monitor import WALL_CLOCK_FIELDS
 from gemnav_model.schedule import sample_order, shard
 from gemnav_model.tiny import make_tiny
 from gemnav_model.train import _SimulatedKillError, lr_factor, train
@@ -95,7 +96,8 @@ def _adapter(run: Path) -> dict[str, torch.Tensor]:
 def _metrics(run: Path) -> list[dict[str, Any]]:
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     for r in rows:
-        r.pop("samples_per_s")  # wall-clock: the only field allowed to differ
+        for k in WALL_CLOCK_FIELDS:  # wall-clock and memory: the only fields allowed to differ
+            r.pop(k, None)
     return rows
 
 
@@ -122,7 +124,14 @@ def test_run_folder(straight_run: Path, tiny_dir: Path, pose_data: Path, token_m
         "loss_ce",
         "loss_aux",
         "lr",
+        "grad_norm",
+        "grad_norm_max",
+        "window_steps",
         "samples_per_s",
+        "tokens_per_s",
+        "peak_mem_gib",
+        "peak_mem_kind",
+        "skipped_steps",
         "samples",
     }
     # One process, one sample per step: [manifest index, sample_id] in the seeded order.
@@ -178,7 +187,7 @@ def test_resume_refuses_changed_inputs(tiny_dir: Path, data_dir: Path, tmp_path:
         train(cfg, stop_after=2, log=QUIET)  # checkpoint at step 2, then "killed"
     saved = json.loads((out / "config.json").read_text())["inputs"]
     assert saved["manifests"][0]["path"] == str((mdir / "pose.parquet").resolve())
-    state = torch.load(out / "checkpoints" / "step_00000002" / "state.pt", weights_only=False)
+    state = torch.load(out / "checkpoints" / "step_00000002" / "state.pt", weights_only=True)
     assert state["inputs"] == saved
     before = _snapshot(out)
 
