@@ -33,7 +33,7 @@ TW_RECIPES := $(wildcard recipes/manifests/tokenwalker_*.toml)
 SCAND_OUT := $(patsubst recipes/manifests/%.toml,$(MANIFESTS)/%.parquet,$(SCAND_RECIPES))
 TW_OUT := $(patsubst recipes/manifests/%.toml,$(MANIFESTS)/%.parquet,$(TW_RECIPES))
 
-.PHONY: all install manifests frames test lint typecheck bench chain clean
+.PHONY: all install manifests frames test lint typecheck bench chain tables clean
 all: manifests
 
 # One virtual environment for everything; torch is the CPU wheel (an unpinned torch pulls CUDA).
@@ -97,6 +97,19 @@ RUNS ?= runs
 chain: manifests
 	test -d $(MODEL) || $(BIN)/gemnav-model make-tiny $(MODEL)
 	bash scripts/chain.sh $(MODEL) $(H) $(STEPS) $(SCAND_FRAMES) $(MANIFESTS) $(RUNS)
+
+# --- the paper's tables: the chain at each history depth, then gemnav-eval matrix -------------
+# On the embedded default: the tiny model, STEPS steps per phase, TABLE_LIMIT rows per cell.
+TABLE_H ?= 0 2 4
+TABLE_LIMIT ?= 6
+TABLES ?= $(RUNS)/tables
+tables: manifests
+	test -d $(MODEL) || $(BIN)/gemnav-model make-tiny $(MODEL)
+	for h in $(TABLE_H); do bash scripts/chain.sh $(MODEL) $$h $(STEPS) $(SCAND_FRAMES) $(MANIFESTS) $(RUNS) || exit 1; done
+	$(BIN)/gemnav-eval matrix --runs $(foreach h,$(TABLE_H),$(RUNS)/chain_h$(h)_stretch/C2) \
+		--manifest-dir $(MANIFESTS) --frames $(SCAND_FRAMES) --frames-ood $(TW_FRAMES) \
+		--windows $(shell echo $(TABLE_H) | tr ' ' ,) $(if $(TABLE_LIMIT),--limit $(TABLE_LIMIT)) \
+		--out $(TABLES) --overwrite
 
 clean:
 	rm -rf $(SYNTH) $(MANIFESTS)/*.parquet

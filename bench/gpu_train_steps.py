@@ -1,4 +1,4 @@
-"""A few LoRA training steps with gradient checkpointing: steps/s and peak memory.
+"""A few LoRA training steps with gradient checkpointing: steps/s, tokens/s and peak memory.
 
     python bench/gpu_train_steps.py --device cuda --dtype bf16 --steps 8 --warmup 2   # random E2B
     python bench/gpu_train_steps.py --smoke                                          # tiny, CPU
@@ -103,6 +103,8 @@ def run(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
             "seq_len": int(batch["input_ids"].shape[1]),
             "steps": args.steps,
             "steps_per_s": len(times) / sum(times),
+            # one sample per step: every prompt + target token goes through forward and backward
+            "tokens_per_s": int(batch["input_ids"].shape[1]) * len(times) / sum(times),
             "mean_step_ms": 1000 * float(np.mean(times)),
             "loss_first": losses[0],
             "loss_last": losses[-1],
@@ -134,13 +136,17 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="gemnav-train-bench-") as tmp:
         rows = run(args, Path(tmp))
     if not args.json:
-        print("| model | device | h | seq | steps/s | step ms | peak GiB | loss first -> last |")
-        print("|---|---|---|---|---|---|---|---|")
+        print(
+            "| model | device | h | seq | steps/s | tokens/s | step ms | peak GiB "
+            "| loss first -> last |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|")
         for r in rows:
             mem = f"{r['peak_mem_gib']:.1f}" if "peak_mem_gib" in r else "n/a"
             print(
                 f"| {r['model']} | {r['device']} | {r['history']} | {r['seq_len']} | "
-                f"{r['steps_per_s']:.2f} | {r['mean_step_ms']:.0f} | {mem} | "
+                f"{r['steps_per_s']:.2f} | {r['tokens_per_s']:.0f} | {r['mean_step_ms']:.0f} | "
+                f"{mem} | "
                 f"{r['loss_first']:.3f} -> {r['loss_last']:.3f} |"
             )
     return 0

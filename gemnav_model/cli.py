@@ -72,7 +72,8 @@ def train_main(argv: list[str] | None = None) -> int:
             if flags.get(key) is not None:
                 flags[key] = [x for item in flags[key] for x in item.split(",") if x]
         cfg = configmod.resolve(recipe, flags, source=args.recipe or "recipe")
-        train(cfg, resume=args.resume, overwrite=args.overwrite)
+        reads = [("recipe", args.recipe)] if args.recipe else []
+        train(cfg, resume=args.resume, overwrite=args.overwrite, reads=reads)
     except GemNavDataError as exc:
         print(f"gemnav-train: error: {exc}", file=sys.stderr)
         return 2

@@ -33,6 +33,7 @@ from gemnav_data.manifest import (
     TARGET_TRAJECTORY,
     TARGETS,
     read_manifest,
+    read_meta,
 )
 from gemnav_data.sampling import history_indices
 from gemnav_model.errors import GemNavModelError
@@ -88,9 +89,10 @@ _TYPE_CHECKS = {
 }
 
 
-def read_checked(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """``read_manifest`` after a schema check: a missing column, a column of the wrong type or
-    an unreadable metadata blob is one error naming the file and the column."""
+def check_manifest(path: Path) -> dict[str, Any]:
+    """The manifest's metadata after a schema check, reading no rows: a missing column, a column
+    of the wrong type or an unreadable metadata blob is one error naming the file and the
+    column (run before any model is loaded)."""
     try:
         schema = pq.read_schema(path)
     except FileNotFoundError:
@@ -111,7 +113,7 @@ def read_checked(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
             "`gemnav-data build`"
         )
     try:
-        df, meta = read_manifest(path)
+        meta = read_meta(path)
     except GemNavModelError:
         raise
     except GemNavDataError as exc:
@@ -121,12 +123,20 @@ def read_checked(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
             f"{path}: its 'gemnav' metadata is not valid JSON ({exc}); rebuild it with "
             "`gemnav-data build`"
         ) from None
+    except AttributeError:
+        meta = None
     if not isinstance(meta, dict):
         raise GemNavModelError(
-            f"{path}: its 'gemnav' metadata is {type(meta).__name__}, not a JSON object; "
-            "rebuild it with `gemnav-data build`"
+            f"{path}: its 'gemnav' metadata is not a JSON object; rebuild it with "
+            "`gemnav-data build`"
         )
-    return df, meta
+    return meta
+
+
+def read_checked(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """``read_manifest`` after ``check_manifest``."""
+    check_manifest(path)
+    return read_manifest(path)
 
 
 class ManifestDataset(Dataset):
@@ -157,6 +167,7 @@ class ManifestDataset(Dataset):
         corpora = sorted(df["corpus"].unique())
         self.stores = {c: resolve_store(frames, c) for c in corpora}
         self._load_columns(df)
+        self.robot = self._robots()
         self._validate(history)
         self.check_frames()
 
@@ -179,6 +190,19 @@ class ManifestDataset(Dataset):
                 [np.asarray(w, np.float64) for w in df["waypoints"][self.has_wp]]
             )
         self.waypoints = wp
+
+    def _robots(self) -> np.ndarray:
+        """Each row's robot from its frame store's index ("" where the index has none)."""
+        lookup: dict[tuple[str, str], str] = {}
+        for c, store in self.stores.items():
+            index = store.index
+            if "robot" in index.columns:
+                for traj, robot in zip(index["traj_id"], index["robot"], strict=True):
+                    lookup[(c, str(traj))] = str(robot)
+        return np.array(
+            [lookup.get((str(c), str(t)), "") for c, t in zip(self.corpus, self.traj, strict=True)],
+            dtype=object,
+        )
 
     def _validate(self, history: int | None) -> None:
         src = str(self.manifest)

@@ -3,9 +3,13 @@
     gemnav-eval --adapter RUN --manifest M --frames F --out DIR [--model DIR] [--split val]
                 [--limit N] [--history H] [--decode continuous|snapped|both] [--plot]
                 [--manifest-ood M2 --frames-ood F2]
+    gemnav-eval matrix --runs RUN ... --frames F --out DIR   # the paper's tables (tables.py)
 
 Rows: the manifest's ``eval_subset`` (the fixed modality-balanced subset of its val split), or
-with ``--split S`` every row of split S; ``--limit N`` keeps the first N. Each row is one greedy
+with ``--split S`` every row of split S; ``--limit N`` draws a seeded sample of N of them
+(``--seed``) balanced across goal modalities and robots: the rows are grouped by (modality,
+robot), each group shuffled, and groups take turns, so a 24-row eval of a three-modality split
+holds 8 of each. ``selection`` in metrics.json says what was evaluated. Each row is one greedy
 generation through ``Policy.predict`` (the robot's code path, views loaded as in training by
 ``ManifestDataset``), read back in both decode modes at once. ``--history H`` evaluates with
 an H-frame window whatever the adapter was trained with (the unmatched-window runs): history
@@ -40,12 +44,13 @@ import torch
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.framestore import write_atomic
 from gemnav_data.manifest import MODALITY_NAMES, N_WAYPOINTS
-from gemnav_model.dataset import ManifestDataset
+from gemnav_model.dataset import ManifestDataset, check_manifest
 from gemnav_model.errors import GemNavModelError
 from gemnav_model.generation import DECODE_MODES, Prediction
 from gemnav_model.loading import model_fingerprint
-from gemnav_model.metrics import evaluate_predictions, markdown_table
+from gemnav_model.metrics import COMBINED, evaluate_predictions, markdown_table
 from gemnav_model.policy import Policy
+from gemnav_model.run import refuse_out_inside_inputs
 
 SET_ID, SET_OOD = "in_distribution", "ood"
 SET_TITLES = {SET_ID: "In-distribution", SET_OOD: "Out-of-distribution"}
@@ -83,14 +88,36 @@ class SetResult:
     selection: str
 
 
+def balanced_sample(strata: np.ndarray, n: int, seed: int) -> np.ndarray:
+    """Positions of ``n`` items drawn round-robin over the groups of ``strata`` (each group
+    shuffled with ``seed``, groups in sorted order), returned sorted; all of them if fewer."""
+    keys = np.asarray(strata, dtype=object)
+    if n >= keys.size:
+        return np.arange(keys.size)
+    rng = np.random.default_rng([seed, 0xE7A1])
+    groups = [rng.permutation(np.flatnonzero(keys == k)) for k in sorted(set(keys.tolist()))]
+    picked: list[int] = []
+    depth = 0
+    while len(picked) < n:
+        for g in groups:
+            if depth < g.size and len(picked) < n:
+                picked.append(int(g[depth]))
+        depth += 1
+    return np.sort(np.asarray(picked, np.int64))
+
+
 def select_rows(
     df_split: np.ndarray,
     eval_subset: np.ndarray,
     split: str | None,
     limit: int | None,
     source: Path,
+    modality: np.ndarray | None = None,
+    robot: np.ndarray | None = None,
+    seed: int = 0,
 ) -> tuple[np.ndarray, str]:
-    """Dataset indices to evaluate: the eval subset (default) or a whole split; first ``limit``."""
+    """Dataset indices to evaluate: the eval subset (default) or a whole split; with ``limit``
+    a seeded sample balanced across (modality, robot) groups (``balanced_sample``)."""
     if split is None:
         rows, what = np.flatnonzero(eval_subset), "eval_subset"
     else:
@@ -98,9 +125,20 @@ def select_rows(
     if rows.size == 0:
         hint = "pass --split val for the whole val split" if split is None else "check --split"
         raise GemNavModelError(f"{source}: no rows in {what}; {hint}")
-    if limit is not None:
-        rows = rows[:limit]
-        what += f", first {rows.size}"
+    if limit is not None and limit < rows.size:
+        mod = np.zeros(len(df_split), np.int64) if modality is None else np.asarray(modality)
+        rob = np.full(len(df_split), "", object) if robot is None else np.asarray(robot)
+        strata = np.array([f"{mod[i]}|{rob[i]}" for i in rows], dtype=object)
+        rows = rows[balanced_sample(strata, limit, seed)]
+        counts: dict[str, int] = {}
+        for i in rows:
+            label = f"{MODALITY_NAMES.get(int(mod[i]), mod[i])}" + (f"/{rob[i]}" if rob[i] else "")
+            counts[label] = counts.get(label, 0) + 1
+        shown = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+        what += (
+            f", seeded sample of {rows.size} balanced across modalities and robots "
+            f"(--limit {limit}, seed {seed}: {shown})"
+        )
     return rows, what
 
 
@@ -111,6 +149,7 @@ def run_set(
     limit: int | None,
     history: int,
     progress: bool = True,
+    seed: int = 0,
 ) -> SetResult:
     ds = ManifestDataset(
         es.manifest,
@@ -124,7 +163,14 @@ def run_set(
     )
     df = pd.read_parquet(es.manifest, columns=["split", "eval_subset"])
     rows, what = select_rows(
-        df["split"].to_numpy(object), df["eval_subset"].to_numpy(bool), split, limit, es.manifest
+        df["split"].to_numpy(object),
+        df["eval_subset"].to_numpy(bool),
+        split,
+        limit,
+        es.manifest,
+        ds.modality,
+        ds.robot,
+        seed,
     )
     if ds.history != history:
         if progress:
@@ -273,7 +319,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames-ood", type=Path, help="its frame store")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--split", help="evaluate every row of this split instead of the eval_subset")
-    p.add_argument("--limit", type=int, help="evaluate only the first N selected rows")
+    p.add_argument(
+        "--limit",
+        type=int,
+        help="evaluate a seeded sample of N of the selected rows, balanced across goal "
+        "modalities and robots",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the --limit sample")
     p.add_argument("--history", type=int, help="history window override (default: the adapter's h)")
     p.add_argument("--decode", choices=(*DECODE_MODES, "both"), default="both")
     p.add_argument("--plot", action="store_true", help="write predictions_<set>.png sample cards")
@@ -306,6 +358,20 @@ def _validate(args: argparse.Namespace) -> list[str]:
     if args.history is not None and args.history < 0:
         problems.append(f"--history must be >= 0, got {args.history}")
     out = args.out
+    named = (
+        ("manifest", args.manifest),
+        ("frame store", args.frames),
+        ("OOD manifest", args.manifest_ood),
+        ("OOD frame store", args.frames_ood),
+        ("adapter run folder", args.adapter),
+        ("model folder", args.model),
+    )
+    reads = [(what, path) for what, path in named if path is not None]
+    try:
+        refuse_out_inside_inputs(out, reads)
+    except GemNavModelError as exc:
+        problems.append(str(exc))
+        return problems
     if out.exists() and not out.is_dir():
         problems.append(f"--out {out} exists and is not a folder")
     elif out.is_dir() and not args.overwrite and (entries := sorted(os.listdir(out))):
@@ -329,6 +395,9 @@ def run(args: argparse.Namespace) -> int:
     if problems:
         raise GemNavModelError("; ".join(problems))
     compile_flag = {"auto": None, "on": True, "off": False}[args.compile]
+    for manifest in (args.manifest, args.manifest_ood):
+        if manifest is not None:
+            check_manifest(manifest)  # before the model is loaded
     policy = Policy.load(
         args.model,
         args.adapter,
@@ -342,8 +411,19 @@ def run(args: argparse.Namespace) -> int:
     if args.manifest_ood is not None:
         sets.append(EvalSet(SET_OOD, args.manifest_ood, args.frames_ood))
     modes = list(DECODE_MODES) if args.decode == "both" else [args.decode]
+    if args.adapter is not None and args.model is None and policy.run_info is not None:
+        base_path = Path(policy.run_info["base_model"]["path"])
+        refuse_out_inside_inputs(args.out, [("adapter's base model folder", base_path)])
     results = [
-        run_set(policy, es, args.split, args.limit, policy.history, progress=not args.quiet)
+        run_set(
+            policy,
+            es,
+            args.split,
+            args.limit,
+            policy.history,
+            progress=not args.quiet,
+            seed=args.seed,
+        )
         for es in sets
     ]
     args.out.mkdir(parents=True, exist_ok=True)
@@ -391,10 +471,44 @@ def run(args: argparse.Namespace) -> int:
         for res in results:
             plot_cards(res, args.out / f"predictions_{res.name}.png", modes[0])
     print(title + markdown_table(table_in), end="")
+    for line in decode_warnings(metrics, args.adapter is None):
+        print(line, file=sys.stderr)
     return 0
 
 
+# Below this fraction of rows decoded, an adapter is reported as not working.
+LOW_DECODE_RATE = 0.5
+
+
+def decode_warnings(metrics: dict[str, Any], untrained: bool) -> list[str]:
+    """A warning per set whose outputs mostly do not parse (a table of n/a says nothing)."""
+    out = []
+    for name, s in metrics["sets"].items():
+        c = next(iter(s["decode"].values()))[COMBINED]
+        rate = c["decode_rate"] or 0.0
+        if rate >= LOW_DECODE_RATE:
+            continue
+        hint = (
+            "expected for the untrained base model"
+            if untrained
+            else "the adapter has not learned the output format: too few steps or too low a "
+            "learning rate (check metrics.jsonl's loss), or a run trained with other tokens "
+            "than this model's (check gemnav.json's token_map)"
+        )
+        out.append(
+            f"gemnav-eval: WARNING: {name}: only {c['n_decoded']}/{c['n']} outputs "
+            f"({100 * rate:.0f}%) decode to a trajectory or stop token, so ADE/FDE cover "
+            f"{c['n_ade']} rows; {hint}"
+        )
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["matrix"]:  # gemnav-eval matrix: the paper's tables (tables.py)
+        from gemnav_model.tables import matrix_main
+
+        return matrix_main(argv[1:])
     parser = argparse.ArgumentParser(
         prog="gemnav-eval",
         description=__doc__.split("\n\n")[0],

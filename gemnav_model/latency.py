@@ -45,6 +45,7 @@ from gemnav_model.errors import GemNavModelError
 from gemnav_model.loading import load_processor, resolve_dtype
 from gemnav_model.policy import Policy
 from gemnav_model.prompt import PromptInputs, encode
+from gemnav_model.quantize import QUANT_SCHEMES, quantize_model
 from gemnav_model.tokens import TokenMap
 
 GOALS = {"pose": MODALITY_POSE, "pose+ego": MODALITY_EGO_POSE}
@@ -219,39 +220,48 @@ def measure(
 ) -> dict[str, dict[str, Any]]:
     """Per mode: ``warmup`` steps alone (peak memory is taken there), then ``runs`` timed steps
     with the modes interleaved (alternating order), so that load from other processes on a
-    shared machine falls on both alike. The first step's tokens (same inputs) are compared."""
+    shared machine falls on both alike. Step k gets the same inputs in every mode, so the tokens
+    of every step (warm-up and timed) are compared across modes."""
     out: dict[str, dict[str, Any]] = {}
-    first: dict[str, tuple[int, ...]] = {}
+    tokens: dict[str, list[tuple[int, ...]]] = {m: [] for m in policies}
     for mode, pol in policies.items():
         cuda = pol.model.device.type == "cuda"
         if cuda:
             torch.cuda.reset_peak_memory_stats(pol.model.device)
         for k in range(max(warmup, 1)):
-            step = _step(pol, goal, h, k, pool, goal_image)
-            if k == 0:
-                first[mode] = step.raw_tokens
-        out[mode] = {"n_tokens": len(first[mode])}
+            tokens[mode].append(_step(pol, goal, h, k, pool, goal_image).raw_tokens)
+        out[mode] = {}
         if cuda:
             out[mode]["peak_mem_gib"] = torch.cuda.max_memory_allocated(pol.model.device) / 2**30
     times: dict[str, list[float]] = {m: [] for m in policies}
     parts: dict[str, list[list[float]]] = {m: [] for m in policies}
     order = list(policies)
+    start = max(warmup, 1)
     for k in range(runs):
         for mode in order if k % 2 == 0 else order[::-1]:
-            res = _step(policies[mode], goal, h, warmup + k, pool, goal_image)
+            res = _step(policies[mode], goal, h, start + k, pool, goal_image)
             times[mode].append(res.timings_ms["total_ms"])
+            tokens[mode].append(res.raw_tokens)
             parts[mode].append(
                 [res.timings_ms[n] for n in ("encode_ms", "vision_ms", "generate_ms")]
             )
+    n_steps = len(next(iter(tokens.values())))
+    equal_steps = sum(len({tuple(tokens[m][k]) for m in policies}) == 1 for k in range(n_steps))
     for mode in policies:
         means = np.mean(parts[mode], axis=0).tolist()
+        lengths = [len(t) for t in tokens[mode]]
         out[mode].update(summary(times[mode]))
         out[mode].update(
             zip(("encode_mean_ms", "vision_mean_ms", "generate_mean_ms"), means, strict=True)
         )
-    tokens_equal = len(set(first.values())) == 1
-    for mode in policies:
-        out[mode]["tokens_match_baseline"] = tokens_equal
+        out[mode].update(
+            n_tokens=int(np.median(lengths)),
+            n_tokens_min=min(lengths),
+            n_tokens_max=max(lengths),
+            tokens_match_baseline=equal_steps == n_steps,
+            steps_tokens_equal=equal_steps,
+            steps_compared=n_steps,
+        )
     return out
 
 
@@ -281,44 +291,96 @@ def latency(args: argparse.Namespace) -> int:
                 for h in args.histories:
                     _step(policy.variant(optimized=True, history=h), goal, h, 0, pool, goal_image)
         rows = []
-        for goal in args.goals:
-            for h in args.histories:
-                config = f"{goal} h={h}"
-                policies = {
-                    "baseline": policy.variant(optimized=False, history=h, compile=False),
-                    "optimized": policy.variant(optimized=True, history=h, compile=policy.compile),
-                }
-                res = measure(policies, goal, h, args.runs, args.warmup, pool, goal_image)
-                for mode, pol in policies.items():
-                    rows.append(
-                        {
-                            "config": config,
-                            "mode": mode,
-                            **res[mode],
-                            "device": device,
-                            "model": label,
-                            "dtype": str(policy.model.dtype).replace("torch.", ""),
-                            "compiled": pol.compile,
-                            "runs": args.runs,
-                            "warmup": args.warmup,
-                        }
-                    )
-                rows[-1]["speedup"] = rows[-2]["mean_ms"] / rows[-1]["mean_ms"]
-                rows[-1]["speedup_median"] = rows[-2]["median_ms"] / rows[-1]["median_ms"]
-                rows[-1]["ratio_mean"] = 1 / rows[-1]["speedup"]  # optimized / baseline
-                rows[-1]["ratio_median"] = 1 / rows[-1]["speedup_median"]
-                if args.json:
-                    print(json.dumps(rows[-2]), flush=True)
-                    print(json.dumps(rows[-1]), flush=True)
-                    print(verdict(rows[-2], rows[-1]), file=sys.stderr, flush=True)
+        configs = [(goal, h) for goal in args.goals for h in args.histories]
+        for i, (goal, h) in enumerate(configs):
+            config = f"{goal} h={h}"
+            print(
+                f"gemnav-bench: [{i + 1}/{len(configs)}] {config}: {args.warmup} warm-up + "
+                f"{args.runs} timed steps per mode",
+                file=sys.stderr,
+                flush=True,
+            )
+            policies = {
+                "baseline": policy.variant(optimized=False, history=h, compile=False),
+                "optimized": policy.variant(optimized=True, history=h, compile=policy.compile),
+            }
+            res = measure(policies, goal, h, args.runs, args.warmup, pool, goal_image)
+            for mode, pol in policies.items():
+                rows.append(
+                    {
+                        "config": config,
+                        "mode": mode,
+                        **res[mode],
+                        "device": device,
+                        "model": label,
+                        "dtype": str(policy.model.dtype).replace("torch.", ""),
+                        "compiled": pol.compile,
+                        "runs": args.runs,
+                        "warmup": args.warmup,
+                    }
+                )
+            rows[-1]["speedup"] = rows[-2]["mean_ms"] / rows[-1]["mean_ms"]
+            rows[-1]["speedup_median"] = rows[-2]["median_ms"] / rows[-1]["median_ms"]
+            rows[-1]["ratio_mean"] = 1 / rows[-1]["speedup"]  # optimized / baseline
+            rows[-1]["ratio_median"] = 1 / rows[-1]["speedup_median"]
+            if args.json:
+                print(json.dumps(rows[-2]), flush=True)
+                print(json.dumps(rows[-1]), flush=True)
+            print(verdict(rows[-2], rows[-1]), file=sys.stderr, flush=True)
         what = optimizations(policy.compile, policy.model.device.type)
+        quant_rows, skipped = quantized_rows(args, policy, configs, pool, goal_image, rows)
+    for line in skipped:
+        print(line, file=sys.stderr)
     if args.json:
+        for r in quant_rows:
+            print(json.dumps(r), flush=True)
         print(what, file=sys.stderr)
     else:
-        print(table(rows, what))
+        print(table(rows + quant_rows, what))
         print()
         print("\n".join(verdict(b, o) for b, o in zip(rows[::2], rows[1::2], strict=True)))
     return 0
+
+
+def quantized_rows(
+    args: argparse.Namespace,
+    policy: Policy,
+    configs: list[tuple[str, int]],
+    pool: list[np.ndarray],
+    goal_image: np.ndarray,
+    rows: list[dict[str, Any]],
+) -> tuple[list[dict[str, Any]], list[str]]:
+    """With ``--quantize S``: the optimized path again on S-quantized weights (the model is
+    quantized in place after every other row is measured), or a line saying why it is skipped."""
+    if not args.quantize:
+        return [], []
+    reason = quantize_model(policy.model, args.quantize)
+    if reason is not None:
+        return [], [f"gemnav-bench: --quantize {args.quantize} skipped: {reason}"]
+    out = []
+    for i, (goal, h) in enumerate(configs):
+        config = f"{goal} h={h}"
+        print(f"gemnav-bench: [{i + 1}/{len(configs)}] {config} {args.quantize}", file=sys.stderr)
+        mode = f"optimized {args.quantize}"
+        pol = policy.variant(optimized=True, history=h, compile=policy.compile)
+        res = measure({mode: pol}, goal, h, args.runs, args.warmup, pool, goal_image)[mode]
+        base = next(r for r in rows if r["config"] == config and r["mode"] == "baseline")
+        out.append(
+            {
+                **{k: v for k, v in base.items() if k in ("device", "model", "dtype", "runs")},
+                "config": config,
+                "mode": mode,
+                **res,
+                "warmup": args.warmup,
+                "compiled": pol.compile,
+                "quantize": args.quantize,
+                "tokens_match_baseline": None,  # quantized weights change the numerics
+                "speedup": base["mean_ms"] / res["mean_ms"],
+                "speedup_median": base["median_ms"] / res["median_ms"],
+            }
+        )
+        out[-1].pop("steps_compared", None)
+    return out, []
 
 
 def optimizations(compiled: bool, device_type: str) -> str:
@@ -339,8 +401,9 @@ def optimizations(compiled: bool, device_type: str) -> str:
 
 
 def verdict(base: dict[str, Any], opt: dict[str, Any]) -> str:
-    """One line per configuration: optimized/baseline ratio and whether the tokens agree."""
-    ratio = opt["mean_ms"] / base["mean_ms"]
+    """One line per configuration: the optimized/baseline ratio of the medians (robust to the
+    load spikes of a shared machine) and whether every step's tokens agree."""
+    ratio = opt["median_ms"] / base["median_ms"]
     faster = (
         "optimized faster"
         if ratio < 1 - VERDICT_MARGIN
@@ -348,14 +411,24 @@ def verdict(base: dict[str, Any], opt: dict[str, Any]) -> str:
         if ratio > 1 + VERDICT_MARGIN
         else f"no clear difference: within {VERDICT_MARGIN:.0%}"
     )
+    n_eq, n_all = opt["steps_tokens_equal"], opt["steps_compared"]
     same = (
-        "yes"
+        f"yes, on all {n_all} steps"
         if opt["tokens_match_baseline"]
-        else "NO (a bug: the optimisations must not change tokens)"
+        else f"NO on {n_all - n_eq} of {n_all} steps (a bug: the optimisations must not change "
+        "tokens)"
+    )
+    lengths = {base["n_tokens_min"], base["n_tokens_max"], opt["n_tokens_min"], opt["n_tokens_max"]}
+    length = (
+        f"{base['n_tokens']} tokens every step"
+        if len(lengths) == 1
+        else f"output lengths differ ({sorted(lengths)} tokens): not comparable, "
+        "use --force-full on"
     )
     return (
-        f"verdict {opt['config']}: optimized/baseline {ratio:.2f}x mean, "
-        f"{opt['median_ms'] / base['median_ms']:.2f}x median ({faster}); tokens equal: {same}"
+        f"verdict {opt['config']}: optimized/baseline {ratio:.2f}x median "
+        f"({opt['mean_ms'] / base['mean_ms']:.2f}x mean; {faster}); tokens equal: {same}; "
+        f"{length}"
     )
 
 
@@ -368,21 +441,27 @@ def table(rows: Sequence[dict[str, Any]], what: str = "") -> str:
     lines = [
         head,
         "| config | mode | mean ms | median ms | p95 ms | vision ms | generate ms "
-        "| opt/base (mean / median) "
-        "| tokens equal |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| opt/base (median / mean) "
+        "| tokens | tokens equal |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ratio = (
-            f"{1 / r['speedup']:.2f}x / {1 / r['speedup_median']:.2f}x" if "speedup" in r else ""
+            f"{1 / r['speedup_median']:.2f}x / {1 / r['speedup']:.2f}x" if "speedup" in r else ""
         )
         match = r.get("tokens_match_baseline")
-        same = "" if match is None else "yes" if match else "NO"
+        same = (
+            "n/a"
+            if match is None
+            else f"{r['steps_tokens_equal']}/{r['steps_compared']}"
+            if "steps_compared" in r
+            else ("yes" if match else "NO")
+        )
         lines.append(
             f"| {r['config']} | {r['mode']}{' (compiled)' if r['compiled'] else ''} | "
             f"{r['mean_ms']:.1f} | "
             f"{r['median_ms']:.1f} | {r['p95_ms']:.1f} | {r['vision_mean_ms']:.1f} | "
-            f"{r['generate_mean_ms']:.1f} | {ratio} | {same} |"
+            f"{r['generate_mean_ms']:.1f} | {ratio} | {r['n_tokens']} | {same} |"
         )
     return "\n".join(lines)
 
@@ -426,8 +505,15 @@ def add_latency_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--force-full",
         choices=("auto", "on", "off"),
-        default="auto",
-        help="suppress end tokens so both modes decode 18 tokens (auto: on without an adapter)",
+        default="on",
+        help="suppress end tokens so both modes decode 18 tokens every step, so goal-input and "
+        "history configurations are comparable (default on; auto: on without an adapter)",
+    )
+    p.add_argument(
+        "--quantize",
+        choices=QUANT_SCHEMES,
+        help="one more row per configuration: the optimized path on int8/int4 weight-only "
+        "quantized weights (torchao; skipped with a message where it cannot run)",
     )
     p.add_argument(
         "--histories", type=_int_list, default=[0, 2, 4], help="history depths, e.g. 0,2,4"

@@ -15,10 +15,17 @@ Per group (each modality and ``combined``, all rows pooled):
   ``n_ade`` says how many rows it averages (rows that failed to decode are in the decode rate,
   not the ADE).
 - ``decode_rate``: fraction of all rows whose output is a valid trajectory or stop sequence.
-- ``stop_accuracy``: ``goal_reached`` rows answered ``goal_reached`` (``stop_correct``/``stop_n``,
-  the paper's "50/50"); ``missed_stop_rate``: ``goal_reached`` rows answered with a trajectory.
-- ``spurious_stop_rate``: trajectory rows answered with a stop token (either kind: the robot
-  would halt). ``unreachable_accuracy``: ``goal_unreachable`` rows answered ``goal_unreachable``.
+- Stop rows (target ``goal_reached``) fall in exactly one of four counts, so
+  ``stop_correct + missed_stops + wrong_stops + invalid_stops == stop_n``: answered
+  ``goal_reached`` (correct; ``stop_accuracy`` = ``stop_correct``/``stop_n``, the paper's
+  "50/50"), answered with a trajectory (missed), answered the other stop token
+  ``goal_unreachable`` (wrong), unparseable output (invalid). Each has its rate over ``stop_n``.
+- Negatives (target ``goal_unreachable``) likewise: ``unreachable_correct + unreachable_missed
+  + unreachable_wrong + unreachable_invalid == unreachable_n`` (missed: a trajectory; wrong:
+  ``goal_reached``); ``unreachable_accuracy`` = correct / n.
+- Trajectory rows answered with a stop token: ``spurious_stops`` = ``spurious_goal_reached`` +
+  ``spurious_unreachable`` (either kind: the robot would halt), rates over ``n_trajectory``;
+  ``invalid_trajectories`` counts the trajectory rows with unparseable output.
 """
 
 from __future__ import annotations
@@ -42,6 +49,14 @@ PRED_KINDS = (TARGET_TRAJECTORY, TARGET_REACHED, TARGET_UNREACHABLE, INVALID)
 COMBINED = "combined"
 GROUPS = (*(MODALITY_NAMES[m] for m in MODALITIES), COMBINED)  # pose, ego+pose, ego, combined
 STOP_KINDS = (TARGET_REACHED, TARGET_UNREACHABLE)
+# The partitions every metrics block satisfies (tests recompute them from the raw arrays).
+STOP_PARTS = ("stop_correct", "missed_stops", "wrong_stops", "invalid_stops")
+NEGATIVE_PARTS = (
+    "unreachable_correct",
+    "unreachable_missed",
+    "unreachable_wrong",
+    "unreachable_invalid",
+)
 
 
 def displacement_errors(pred_m: np.ndarray, true_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -70,10 +85,27 @@ def group_metrics(
     valid = pred_kind != INVALID
     reached = target == TARGET_REACHED
     unreach = target == TARGET_UNREACHABLE
-    stop_correct = int((reached & (pred_kind == TARGET_REACHED)).sum())
-    missed = int((reached & (pred_kind == TARGET_TRAJECTORY)).sum())
-    spurious = int((is_traj & np.isin(pred_kind, STOP_KINDS)).sum())
-    unreach_correct = int((unreach & (pred_kind == TARGET_UNREACHABLE)).sum())
+    def count(rows: np.ndarray, kind: str) -> int:
+        return int((rows & (pred_kind == kind)).sum())
+
+    stop_n, unreach_n, traj_n = int(reached.sum()), int(unreach.sum()), int(is_traj.sum())
+    stops = {
+        "stop_correct": count(reached, TARGET_REACHED),
+        "missed_stops": count(reached, TARGET_TRAJECTORY),
+        "wrong_stops": count(reached, TARGET_UNREACHABLE),
+        "invalid_stops": count(reached, INVALID),
+    }
+    negatives = {
+        "unreachable_correct": count(unreach, TARGET_UNREACHABLE),
+        "unreachable_missed": count(unreach, TARGET_TRAJECTORY),
+        "unreachable_wrong": count(unreach, TARGET_REACHED),
+        "unreachable_invalid": count(unreach, INVALID),
+    }
+    spurious = {
+        "spurious_goal_reached": count(is_traj, TARGET_REACHED),
+        "spurious_unreachable": count(is_traj, TARGET_UNREACHABLE),
+    }
+    n_spurious = sum(spurious.values())
     n = int(target.size)
     return {
         "n": n,
@@ -83,16 +115,21 @@ def group_metrics(
         "n_trajectory": int(is_traj.sum()),
         "decode_rate": _rate(int(valid.sum()), n),
         "n_decoded": int(valid.sum()),
-        "stop_accuracy": _rate(stop_correct, int(reached.sum())),
-        "stop_correct": stop_correct,
-        "stop_n": int(reached.sum()),
-        "missed_stop_rate": _rate(missed, int(reached.sum())),
-        "missed_stops": missed,
-        "spurious_stop_rate": _rate(spurious, int(is_traj.sum())),
-        "spurious_stops": spurious,
-        "unreachable_accuracy": _rate(unreach_correct, int(unreach.sum())),
-        "unreachable_correct": unreach_correct,
-        "unreachable_n": int(unreach.sum()),
+        "stop_accuracy": _rate(stops["stop_correct"], stop_n),
+        "stop_n": stop_n,
+        **stops,
+        "missed_stop_rate": _rate(stops["missed_stops"], stop_n),
+        "wrong_stop_rate": _rate(stops["wrong_stops"], stop_n),
+        "invalid_stop_rate": _rate(stops["invalid_stops"], stop_n),
+        "spurious_stop_rate": _rate(n_spurious, traj_n),
+        "spurious_stops": n_spurious,
+        **spurious,
+        "spurious_goal_reached_rate": _rate(spurious["spurious_goal_reached"], traj_n),
+        "spurious_unreachable_rate": _rate(spurious["spurious_unreachable"], traj_n),
+        "invalid_trajectories": count(is_traj, INVALID),
+        "unreachable_accuracy": _rate(negatives["unreachable_correct"], unreach_n),
+        "unreachable_n": unreach_n,
+        **negatives,
     }
 
 
@@ -181,20 +218,28 @@ def markdown_table(results: dict[str, dict[str, dict[str, dict[str, Any]]]]) -> 
             )
     lines += [
         "",
-        "FDE (m) per goal modality and the output rates (all modalities pooled).",
+        "FDE (m) per goal modality and the output rates (all modalities pooled). Stop rows: "
+        "correct + missed (a trajectory) + wrong (`<goal_unreachable>`) + invalid = all; "
+        "negatives (`goal_unreachable` rows) likewise; spurious stops on trajectory rows by "
+        "token (reached / unreachable).",
         "",
         "| Split | Decode | FDE Pose | FDE Ego+Pose | FDE Ego | FDE Combined | Decode rate | "
-        "Spurious stops | Missed stops | Unreachable accuracy | Rows |",
+        "Stops correct/missed/wrong/invalid | Negatives correct/missed/wrong/invalid | "
+        "Spurious stops (reached+unreachable) | Rows |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for label, modes in results.items():
         for mode, g in modes.items():
             c = g[COMBINED]
+            stops = "/".join(str(c[k]) for k in STOP_PARTS) + f" of {c['stop_n']}"
+            negs = "/".join(str(c[k]) for k in NEGATIVE_PARTS) + f" of {c['unreachable_n']}"
+            spur = (
+                f"{c['spurious_stops']}/{c['n_trajectory']} ({c['spurious_goal_reached']}+"
+                f"{c['spurious_unreachable']})"
+            )
             lines.append(
                 f"| {label} | {mode} | "
                 + " | ".join(_fmt(g[k]["fde_m"]) for k in GROUPS)
-                + f" | {_pct(c['decode_rate'])} | {c['spurious_stops']}/{c['n_trajectory']}"
-                + f" | {c['missed_stops']}/{c['stop_n']}"
-                + f" | {c['unreachable_correct']}/{c['unreachable_n']} | {c['n']} |"
+                + f" | {_pct(c['decode_rate'])} | {stops} | {negs} | {spur} | {c['n']} |"
             )
     return "\n".join(lines) + "\n"

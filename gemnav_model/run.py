@@ -18,6 +18,7 @@ import hashlib
 import json
 import os
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -175,7 +176,7 @@ def run_token_map(info: dict[str, Any], run_dir: str | Path) -> TokenMap:
 
 
 def refuse_out_inside_inputs(
-    out: str | Path, inputs: list[tuple[str, str | Path]], flag: str = "--out"
+    out: str | Path, inputs: Sequence[tuple[str, str | Path]], flag: str = "--out"
 ) -> None:
     """Refuse an output folder that is, or lies inside, something the command reads (a manifest,
     frame store, recipe, adapter or run folder, model folder): writing there, with --overwrite

@@ -2,17 +2,24 @@
 
 Order of work (every bad input is reported before the first training step):
 1. config validated; the model folder, tokenizer (69 reserved tokens) and every manifest's
-   frames checked; a warm-start run's base model, token mapping and LoRA shape checked;
-2. model loaded (bf16 + gradient checkpointing on GPU, fp32 on CPU), LoRA applied to the
-   language tower, the warm-start adapter copied in, trainable parameters printed;
-3. AdamW with linear warm-up then constant lr, batch 1 per device, ``grad_accum`` micro-batches
-   per step, a fixed step budget; samples in the seeded order of ``schedule.sample_order``,
-   rank r of W taking every W-th (DDP via torchrun);
-4. every ``save_every`` steps a checkpoint (adapter, optimiser, scheduler, RNG, data position);
+   frames checked; a warm-start run's base model, token mapping, crop, image size, soft-token
+   budget, history depth and LoRA shape checked;
+2. model loaded (bf16 + gradient checkpointing on GPU, fp32 on CPU), its value-bin embedding
+   rows checked for separation (a warning with the figures), LoRA applied to the language
+   tower, the warm-start adapter copied in, trainable parameters printed;
+3. AdamW with linear warm-up then ``schedule.lr_factor`` (constant, linear or cosine), batch 1
+   per device, ``grad_accum`` micro-batches per step, a fixed step budget; samples in the seeded
+   order of ``schedule.sample_order``, rank r of W taking every W-th (DDP via torchrun); a step
+   whose loss or gradient norm is not finite is skipped, at most ``max_bad_steps`` times, then
+   the run stops naming the step; metrics.jsonl rows and val-loss rows as ``monitor.py`` says;
+4. every ``save_every`` steps a checkpoint (checkpoint.py: an evaluable adapter and the
+   optimiser, scheduler, RNG and data position, read back with ``weights_only=True``);
    ``--resume`` restarts from the latest one and reproduces the uninterrupted run, and refuses
    a base model or manifest whose fingerprint differs from the one saved when the run started;
-   a new run refuses a non-empty --out that is not a gemnav-train run unless --overwrite;
-5. the adapter in peft's format in RUN_DIR, beside gemnav.json (see run.py) and metrics.jsonl.
+   a new run refuses a non-empty --out that is not a gemnav-train run unless --overwrite, and
+   any --out that is or lies inside one of its inputs;
+5. the adapter in peft's format in RUN_DIR (never one holding a non-finite value), beside
+   gemnav.json (see run.py), metrics.jsonl and the model card README.md (card.py).
 """
 
 from __future__ import annotations

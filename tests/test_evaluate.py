@@ -304,7 +304,11 @@ def test_selection_and_usage_errors(
         == 0
     )
     m = json.loads((out / "metrics.json").read_text())
-    assert m["sets"]["in_distribution"]["selection"] == "split=train, first 3"
+    sel = m["sets"]["in_distribution"]["selection"]
+    assert sel.startswith("split=train, seeded sample of 3 balanced across modalities and robots")
+    # One row of each goal modality (the train split holds all three), not the file's first 3.
+    preds = pd.read_parquet(out / "predictions.parquet")
+    assert sorted(preds["modality"].tolist()) == [4, 5, 6]
     assert main(_args(data_dir, out, "--adapter", str(run_h0))) == 2
     assert "already holds metrics.json" in capsys.readouterr().err
     assert main(_args(data_dir, tmp_path / "v", "--adapter", str(run_h0), "--split", "val")) == 2
@@ -337,3 +341,18 @@ def test_out_folder_with_user_files_needs_overwrite(
     assert main([*argv, "--overwrite"]) == 0
     assert (out / "notes.md").read_text() == "my notes"  # --overwrite replaces only our files
     assert len(pd.read_parquet(out / "predictions.parquet")) == 2
+
+
+def test_balanced_sample_is_seeded_and_balanced() -> None:
+    """Counted independently: with every group large enough, group sizes differ by at most 1;
+    a small group gives all its rows and the rest is shared; same seed, same rows."""
+    from gemnav_model.evaluate import balanced_sample
+
+    strata = np.array(["a"] * 50 + ["b"] * 30 + ["c"] * 2, dtype=object)
+    pick = balanced_sample(strata, 24, seed=0)
+    counts = {k: int((strata[pick] == k).sum()) for k in "abc"}
+    assert counts == {"a": 11, "b": 11, "c": 2}
+    assert len(set(pick.tolist())) == 24 and np.all(np.diff(pick) > 0)
+    assert np.array_equal(pick, balanced_sample(strata, 24, seed=0))
+    assert not np.array_equal(pick, balanced_sample(strata, 24, seed=1))
+    assert balanced_sample(strata, 500, seed=0).tolist() == list(range(82))

@@ -139,4 +139,43 @@ def test_markdown_table_layout() -> None:
     md = markdown_table({"In-distribution (scand)": {"continuous": m}})
     assert "| Split | Decode | Pose | Ego+Pose | Ego | Combined | Stop Accuracy |" in md
     assert "| In-distribution (scand) | continuous | 2.56 | n/a | 0.00 | 1.71 | 1/2 |" in md
-    assert "| 77.8% | 1/5 | 1/2 | 1/2 | 9 |" in md
+    assert "| 77.8% | 1/1/0/0 of 2 | 1/0/0/1 of 2 | 1/5 (1+0) | 9 |" in md
+
+
+def test_every_stop_and_negative_row_is_counted_once() -> None:
+    """The partitions of the issue, recomputed row by row with a plain loop over random answers
+    (every target x answer combination occurs): correct + missed + wrong + invalid == n."""
+    rng = np.random.default_rng(11)
+    n = 400
+    kinds = ("trajectory", "goal_reached", "goal_unreachable", "invalid")
+    target = rng.choice(kinds[:3], n)
+    pred_kind = rng.choice(kinds, n)
+    modality = rng.choice([4, 5, 6], n)
+    true_m = np.where((target == "trajectory")[:, None], straight()[None, :], np.nan)
+    pred_m = np.where((pred_kind == "trajectory")[:, None], straight(0.6)[None, :], np.nan)
+    m = evaluate_predictions(modality, target, true_m, pred_kind, pred_m)
+    for group, sel in (("combined", np.ones(n, bool)), ("ego", modality == 6)):
+        by_hand: dict[str, int] = {}
+        for t, k in zip(target[sel], pred_kind[sel], strict=True):
+            by_hand[f"{t}->{k}"] = by_hand.get(f"{t}->{k}", 0) + 1
+        g = m[group]
+        assert (g["stop_correct"], g["missed_stops"], g["wrong_stops"], g["invalid_stops"]) == (
+            by_hand.get("goal_reached->goal_reached", 0),
+            by_hand.get("goal_reached->trajectory", 0),
+            by_hand.get("goal_reached->goal_unreachable", 0),
+            by_hand.get("goal_reached->invalid", 0),
+        )
+        parts = ("stop_correct", "missed_stops", "wrong_stops", "invalid_stops")
+        assert sum(g[k] for k in parts) == g["stop_n"] == int((target[sel] == "goal_reached").sum())
+        neg = ("unreachable_correct", "unreachable_missed", "unreachable_wrong")
+        assert [g[k] for k in neg] == [
+            by_hand.get(f"goal_unreachable->{k}", 0)
+            for k in ("goal_unreachable", "trajectory", "goal_reached")
+        ]
+        assert sum(g[k] for k in (*neg, "unreachable_invalid")) == g["unreachable_n"]
+        assert (g["spurious_goal_reached"], g["spurious_unreachable"]) == (
+            by_hand.get("trajectory->goal_reached", 0),
+            by_hand.get("trajectory->goal_unreachable", 0),
+        )
+        assert g["spurious_stops"] == g["spurious_goal_reached"] + g["spurious_unreachable"]
+        assert g["missed_stop_rate"] == pytest.approx(g["missed_stops"] / g["stop_n"])
