@@ -56,7 +56,7 @@ def run_matrix(args: argparse.Namespace) -> dict[str, Any]:
 
     cells: list[dict[str, Any]] = []
     depths = {run: int(read_run_info(run)["history"]) for run in args.runs}
-    for run, h in depths.items():  # every manifest is checked before a model is loaded
+    for h in depths.values():  # every manifest is checked before a model is loaded
         check_manifest(args.manifest_dir / args.manifest.format(h=h))
         if args.frames_ood is not None:
             check_manifest(args.manifest_dir / args.manifest_ood.format(h=h))
