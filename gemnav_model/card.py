@@ -3,15 +3,19 @@
 Written by ``huggingface_hub.ModelCard`` (YAML metadata the Hub reads: ``library_name: peft``,
 ``base_model``, tags) from ``gemnav.json`` and the last rows of ``metrics.jsonl``: base model and
 fingerprint, the chain of phases that led to this adapter, each manifest with its fingerprint,
-weight, split and the split fingerprint its metadata records, the training recipe (every
+weight, split and split fingerprint (the one its metadata records, else a digest of its
+sorted (trajectory, split) pairs), the training recipe (every
 resolved setting), steps, and the final training and validation losses.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 from typing import Any
+
+import pyarrow.parquet as pq
 
 from gemnav_data.framestore import write_atomic
 from gemnav_data.manifest import read_meta
@@ -28,15 +32,20 @@ def read_metrics(path: Path) -> list[dict[str, Any]]:
 
 
 def _split_fingerprint(manifest: str) -> str:
+    """The split fingerprint the manifest's metadata records, else a digest of its sorted
+    (trajectory, split) pairs: the same whenever the same trajectories sit in the same splits."""
     try:
         meta = read_meta(manifest)
+        for key in _SPLIT_KEYS:
+            if isinstance(meta.get(key), str):
+                return str(meta[key])
+        pairs = pq.read_table(manifest, columns=["traj_id", "split"]).to_pandas()
     except Exception:  # the card never fails a finished run; the manifest may have moved
         return "n/a"
-    for holder in (meta, meta.get("splits", {}) if isinstance(meta.get("splits"), dict) else {}):
-        for key in (*_SPLIT_KEYS, "fingerprint"):
-            if isinstance(holder.get(key), str):
-                return str(holder[key])
-    return "n/a"
+    text = "\n".join(
+        sorted({f"{t}\t{s}" for t, s in zip(pairs["traj_id"], pairs["split"], strict=True)})
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def card_text(info: dict[str, Any], metrics: list[dict[str, Any]]) -> str:

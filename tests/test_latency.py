@@ -49,3 +49,53 @@ def test_random_e2b_lora_shape_on_meta_device(tmp_path: Path) -> None:
     assert all(".language_model." in n for n in wrapped)
     assert count_trainable(peft_model) == 48_316_416 == expected_trainable_params(text, 32)
     assert {p.device.type for p in peft_model.parameters()} == {"meta"}
+
+
+def test_every_step_is_compared_and_quantize_is_a_row_or_a_reason(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    argv = ["latency", "--tiny", "--runs", "2", "--warmup", "1", "--histories", "0"]
+    argv += ["--goals", "pose", "--compile", "off", "--json", "--quantize", "int4"]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    rows = [json.loads(line) for line in captured.out.splitlines()]
+    opt = rows[1]
+    # 1 warm-up + 2 timed steps, each compared token by token, each 18 tokens long
+    assert (opt["steps_compared"], opt["steps_tokens_equal"]) == (3, 3)
+    assert opt["n_tokens_min"] == opt["n_tokens_max"] == 18
+    assert "tokens equal: yes, on all 3 steps; 18 tokens every step" in captured.err
+    assert "gemnav-bench: [1/1] pose h=0" in captured.err  # progress per configuration
+    # int4 weight-only has no CPU kernel (or torchao is missing): skipped with the reason.
+    assert "--quantize int4 skipped:" in captured.err and len(rows) == 2
+
+
+def test_quantize_int8_row_with_torchao(capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("torchao")
+    argv = ["latency", "--tiny", "--runs", "1", "--warmup", "1", "--histories", "0"]
+    argv += ["--goals", "pose", "--compile", "off", "--json", "--quantize", "int8"]
+    assert main(argv) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["mode"] for r in rows] == ["baseline", "optimized", "optimized int8"]
+    assert rows[2]["quantize"] == "int8" and rows[2]["tokens_match_baseline"] is None
+    assert rows[2]["n_tokens"] == 18
+
+
+def test_verdict_is_on_the_median() -> None:
+    from gemnav_model.latency import verdict
+
+    def row(mean: float, median: float) -> dict[str, object]:
+        return {
+            "config": "pose h=0",
+            "mean_ms": mean,
+            "median_ms": median,
+            "n_tokens": 18,
+            "n_tokens_min": 18,
+            "n_tokens_max": 18,
+            "tokens_match_baseline": True,
+            "steps_tokens_equal": 5,
+            "steps_compared": 5,
+        }
+
+    # one slow outlier makes the baseline's mean large; its median is what counts
+    text = verdict(row(200.0, 100.0), row(120.0, 120.0))
+    assert "1.20x median" in text and "optimized slower" in text
