@@ -36,7 +36,15 @@ from gemnav_data.errors import GemNavDataError
 from gemnav_data.framestore import write_atomic
 from gemnav_model.dataset import check_manifest
 from gemnav_model.errors import GemNavModelError
-from gemnav_model.evaluate import SET_ID, SET_OOD, SET_TITLES, EvalSet, run_set, set_metrics
+from gemnav_model.evaluate import (
+    LOW_DECODE_RATE,
+    SET_ID,
+    SET_OOD,
+    SET_TITLES,
+    EvalSet,
+    run_set,
+    set_metrics,
+)
 from gemnav_model.generation import DECODE_MODES
 from gemnav_model.metrics import COMBINED, GROUPS, markdown_table
 from gemnav_model.run import read_run_info, refuse_out_inside_inputs
@@ -314,6 +322,21 @@ def matrix_main(argv: Sequence[str] | None = None) -> int:
         print(f"gemnav-eval matrix: error: {exc}", file=sys.stderr)
         return 2
     print(text, end="")
+    low = [
+        c
+        for c in matrix["cells"]
+        if (c["decode"]["continuous"][COMBINED]["decode_rate"] or 0.0) < LOW_DECODE_RATE
+    ]
+    if low:
+        first = low[0]
+        print(
+            f"gemnav-eval matrix: WARNING: {len(low)} of {len(matrix['cells'])} cells decode under "
+            f"{LOW_DECODE_RATE:.0%} of their rows (first: {first['run_name']} window "
+            f"{first['window']} {first['set']}, "
+            f"{first['decode']['continuous'][COMBINED]['n_decoded']}/{first['n_rows']}); their "
+            "ADE is n/a or over few rows: the adapters need more steps (check metrics.jsonl)",
+            file=sys.stderr,
+        )
     print(
         f"gemnav-eval matrix: wrote {TABLES_MD}, {TABLES_JSON}, {MATRIX_JSON} to {args.out}",
         file=sys.stderr,
