@@ -105,7 +105,7 @@ TABLE_LIMIT ?= 6
 TABLES ?= $(RUNS)/tables
 tables: manifests
 	test -d $(MODEL) || $(BIN)/gemnav-model make-tiny $(MODEL)
-	for h in $(TABLE_H); do bash scripts/chain.sh $(MODEL) $$h $(STEPS) $(SCAND_FRAMES) $(MANIFESTS) $(RUNS) || exit 1; done
+	for h in $(TABLE_H); do TRAIN=$(abspath $(BIN))/gemnav-train bash scripts/chain.sh $(MODEL) $$h $(STEPS) $(SCAND_FRAMES) $(MANIFESTS) $(RUNS) || exit 1; done
 	$(BIN)/gemnav-eval matrix --runs $(foreach h,$(TABLE_H),$(RUNS)/chain_h$(h)_stretch/C2) \
 		--manifest-dir $(MANIFESTS) --frames $(SCAND_FRAMES) --frames-ood $(TW_FRAMES) \
 		--windows $(shell echo $(TABLE_H) | tr ' ' ,) $(if $(TABLE_LIMIT),--limit $(TABLE_LIMIT)) \
