@@ -49,6 +49,11 @@ def _train_parser() -> argparse.ArgumentParser:
                 default=None,
                 help=f"{helps.get(name, '')} (repeat or comma-separate; default {defaults[name]})",
             )
+        elif typ is bool:  # --x / --no-x: a string such as "no" is never taken as true
+            text = f"{helps.get(name, '')} (default {defaults[name]!r})"
+            p.add_argument(
+                flag, dest=name, action=argparse.BooleanOptionalAction, default=None, help=text
+            )
         else:
             conv: Callable[[str], Any] = typ
             text = f"{helps.get(name, '')} (default {defaults[name]!r})"
@@ -68,7 +73,8 @@ def train_main(argv: list[str] | None = None) -> int:
             if flags.get(key) is not None:
                 flags[key] = [x for item in flags[key] for x in item.split(",") if x]
         cfg = configmod.resolve(recipe, flags, source=args.recipe or "recipe")
-        train(cfg, resume=args.resume, overwrite=args.overwrite)
+        reads = [("recipe", args.recipe)] if args.recipe else []
+        train(cfg, resume=args.resume, overwrite=args.overwrite, reads=reads)
     except GemNavDataError as exc:
         print(f"gemnav-train: error: {exc}", file=sys.stderr)
         return exc.exit_status
