@@ -33,7 +33,7 @@ TW_RECIPES := $(wildcard recipes/manifests/tokenwalker_*.toml)
 SCAND_OUT := $(patsubst recipes/manifests/%.toml,$(MANIFESTS)/%.parquet,$(SCAND_RECIPES))
 TW_OUT := $(patsubst recipes/manifests/%.toml,$(MANIFESTS)/%.parquet,$(TW_RECIPES))
 
-.PHONY: all install manifests frames test lint typecheck bench chain clean
+.PHONY: all install manifests frames test lint typecheck bench chain clean closed-loop
 all: manifests
 
 # One virtual environment for everything; torch is the CPU wheel (an unpinned torch pulls CUDA).
@@ -97,6 +97,38 @@ RUNS ?= runs
 chain: manifests
 	test -d $(MODEL) || $(BIN)/gemnav-model make-tiny $(MODEL)
 	bash scripts/chain.sh $(MODEL) $(H) $(STEPS) $(SCAND_FRAMES) $(MANIFESTS) $(RUNS)
+
+# --- closed-loop evaluation: offline ADE beside closed-loop outcomes (gemnav-sim) -------------
+# Trains (or takes: CL_H0=RUN CL_H2=RUN) an h=0 and an h=2 tiny adapter on the embedded default,
+# evaluates both offline (gemnav-eval, continuous decode, the first CL_EVAL_LIMIT rows of the
+# eval subset), drives both through one seeded episode file (h=2 also with an unmatched h=0
+# window) beside the oracle / straight / random baselines, and writes one table.
+CL_DIR ?= $(RUNS)/closed-loop
+CL_SEED ?= 0
+CL_EPISODES ?= 6
+CL_STEPS ?= 200
+CL_LR ?= 3e-3
+CL_TIME_LIMIT ?= 20
+CL_EVAL_LIMIT ?= 45
+CL_H0 ?= $(CL_DIR)/h0
+CL_H2 ?= $(CL_DIR)/h2
+CL_SIM = $(BIN)/gemnav-sim run --episodes $(CL_DIR)/episodes.parquet --seed $(CL_SEED) --time-limit-s $(CL_TIME_LIMIT) --overwrite
+CL_EVAL = $(BIN)/gemnav-eval --frames $(SCAND_FRAMES)/scand --decode continuous --limit $(CL_EVAL_LIMIT) --overwrite --quiet
+
+$(CL_DIR)/h%/gemnav.json: | manifests
+	test -d $(MODEL) || $(BIN)/gemnav-model make-tiny $(MODEL)
+	$(BIN)/gemnav-train --model $(MODEL) --manifest scand_d_h$*_m111.parquet --manifest-dir $(MANIFESTS) --frames $(SCAND_FRAMES) --history $* --steps $(CL_STEPS) --lr $(CL_LR) --warmup-steps 20 --save-every 0 --log-every 50 --num-workers 0 --out $(CL_DIR)/h$* --overwrite
+$(CL_DIR)/episodes.parquet: | $(STAMP)
+	$(BIN)/gemnav-sim episodes --seed $(CL_SEED) --n $(CL_EPISODES) --out $@ --overwrite
+closed-loop: $(CL_H0)/gemnav.json $(CL_H2)/gemnav.json $(CL_DIR)/episodes.parquet
+	$(CL_EVAL) --adapter $(CL_H0) --manifest $(MANIFESTS)/scand_d_h0_m111.parquet --out $(CL_DIR)/eval_h0
+	$(CL_EVAL) --adapter $(CL_H2) --manifest $(MANIFESTS)/scand_d_h2_m111.parquet --out $(CL_DIR)/eval_h2
+	$(CL_EVAL) --adapter $(CL_H2) --manifest $(MANIFESTS)/scand_d_h2_m111.parquet --history 0 --out $(CL_DIR)/eval_h2_w0
+	for p in oracle straight random; do $(CL_SIM) --policy $$p --out $(CL_DIR)/sim_$$p --plot || exit 1; done
+	$(CL_SIM) --policy adapter --adapter $(CL_H0) --label h0 --out $(CL_DIR)/sim_h0 --plot
+	$(CL_SIM) --policy adapter --adapter $(CL_H2) --label h2 --out $(CL_DIR)/sim_h2 --plot
+	$(CL_SIM) --policy adapter --adapter $(CL_H2) --history 0 --label "h2, window 0" --out $(CL_DIR)/sim_h2_w0 --plot
+	$(BIN)/gemnav-sim compare --out $(CL_DIR)/closed_loop.md oracle=$(CL_DIR)/sim_oracle straight=$(CL_DIR)/sim_straight random=$(CL_DIR)/sim_random h0=$(CL_DIR)/sim_h0,$(CL_DIR)/eval_h0 h2=$(CL_DIR)/sim_h2,$(CL_DIR)/eval_h2 "h2 window 0=$(CL_DIR)/sim_h2_w0,$(CL_DIR)/eval_h2_w0"
 
 clean:
 	rm -rf $(SYNTH) $(MANIFESTS)/*.parquet

@@ -67,7 +67,8 @@ class AdapterPolicy:
         if obs.goal_image is not None and self._goal is None:
             self._goal = encode_jpeg(obs.goal_image)
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # a goal beyond 15 m is clamped
+            # A goal beyond 15 m is clamped (reported per step); transformers deprecation notes.
+            warnings.simplefilter("ignore")
             out = self.policy.step(
                 encode_jpeg(obs.current),
                 goal_image=self._goal if obs.goal_image is not None else None,
