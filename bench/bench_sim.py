@@ -119,7 +119,8 @@ def main() -> None:
             for k, (cur, hist, goal) in enumerate(nm.encoded[:args.queries]):
                 p = policy.variant(optimized=True, compile=False, history=h)
                 t = time.perf_counter()
-                p.step(cur, goal_image=goal, goal_xy=(4.0, 1.0), history=hist)
+                # Modality 5 (goal image + coordinate) for every step: the costliest prompt.
+                p.step(cur, goal_image=goal or cur, goal_xy=(4.0, 1.0), history=hist)
                 if k >= 3:  # warm-up
                     steps.append(1000 * (time.perf_counter() - t))
             pol_ms = float(np.median(steps))

@@ -158,7 +158,7 @@ def test_episodes_are_seeded_and_drawn_as_specified(episode_file: Path, tmp_path
     in_view = np.abs(bearing) < np.radians(CFG.hfov_deg) / 2
     assert (in_view == df["goal_in_view"].to_numpy()).all()
     big = make_episodes(EpisodeConfig(seed=1, n=40))[0]
-    assert 0.15 <= (~big["goal_in_view"]).mean() <= 0.45
+    assert (~big["goal_in_view"]).sum() == 12  # round(0.3 * 40)
     assert sorted(big["modality"].value_counts().tolist()) == [13, 13, 14]
 
 

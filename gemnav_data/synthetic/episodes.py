@@ -6,7 +6,8 @@ the distance sampler's range above the stop radius), the goal's yaw the heading 
 arrives with (the last leg of the shortest path), as a recorded goal frame's yaw is the heading
 the robot drove with. Both poses keep ``min_clearance_m`` from every landmark and lie inside the
 arena, and the goal is reachable (a planned path exists; its length is the SPL reference). A
-share (``out_of_view_frac``) of the episodes starts with the goal bearing outside the camera's
+share (``out_of_view_frac``, exactly ``round(frac * n)`` episodes, dealt by a seeded
+permutation) of the episodes starts with the goal bearing outside the camera's
 horizontal field of view, so the robot must turn to find it; the rest start with it inside.
 Modalities 4 / 5 / 6 are dealt in equal shares (a seeded permutation). The goal image is
 rendered at the goal pose with the episode camera and stored as JPEG bytes (the encoding the
@@ -127,7 +128,8 @@ def _free_point(rng: np.random.Generator, world: World, radius: float, clear: fl
     raise GemNavDataError("episodes: no free start point found; the world is too dense")
 
 
-def _one_episode(world: World, cfg: EpisodeConfig, index: int) -> dict[str, Any]:
+def _one_episode(world: World, cfg: EpisodeConfig, index: int,
+                 out_of_view: bool) -> dict[str, Any]:
     rng = np.random.default_rng([cfg.seed, index])
     arena = cfg.arena_frac * world.config.field_radius_m
     planner = PlannerConfig()
@@ -148,7 +150,6 @@ def _one_episode(world: World, cfg: EpisodeConfig, index: int) -> dict[str, Any]
     last = path[-1] - path[-2]
     goal_yaw = float(np.arctan2(last[1], last[0]))
     half = np.radians(cfg.hfov_deg) / 2.0
-    out_of_view = bool(rng.uniform() < cfg.out_of_view_frac)
     # Bearing of the goal in the start's body frame: inside the view (5 deg in from its edge)
     # or outside it (5 deg beyond), uniform over the allowed range.
     if out_of_view:
@@ -169,7 +170,10 @@ def make_episodes(cfg: EpisodeConfig) -> tuple[pd.DataFrame, dict[str, Any]]:
     """The episode table and its metadata (pure: no files)."""
     cfg.validate()
     world = build_world(cfg.seed, cfg.profile)
-    rows = [_one_episode(world, cfg, i) for i in range(cfg.n)]
+    # Exactly round(frac * n) episodes start with the goal out of view, dealt by a permutation.
+    n_out = round(cfg.out_of_view_frac * cfg.n)
+    out = np.random.default_rng([cfg.seed, 1 << 21]).permutation(np.arange(cfg.n) < n_out)
+    rows = [_one_episode(world, cfg, i, bool(out[i])) for i in range(cfg.n)]
     df = pd.DataFrame(rows)
     deal = np.resize(np.array(_MODALITIES, np.int8), cfg.n)
     df.insert(1, "modality", np.random.default_rng([cfg.seed, 1 << 20]).permutation(deal))
