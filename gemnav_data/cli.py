@@ -11,6 +11,7 @@ import argparse
 import importlib
 import sys
 
+from gemnav_data.cliopts import HelpFormatter, add_version
 from gemnav_data.errors import GemNavDataError
 
 # command -> (module, one-line help)
@@ -24,10 +25,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def _parser(selected: str | None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="gemnav-data", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="gemnav-data", description=__doc__.splitlines()[0],
+                                     formatter_class=HelpFormatter)
+    add_version(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module, help_text) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text,
+                           formatter_class=HelpFormatter)
+        add_version(p, f"gemnav-data {name}")
         if name == selected:
             importlib.import_module(module).add_arguments(p)
     return parser

@@ -24,9 +24,9 @@ import io
 import json
 import os
 import re
-import sys
+import textwrap
 from array import array
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -41,6 +41,7 @@ from gemnav_data.errors import GemNavDataError
 from gemnav_data.geometry import quat_normalize, quat_to_rpy
 from gemnav_data.jpeg import JpegError, encode_raw, jpeg_info
 from gemnav_data.profiles import CorpusProfile, load_profile
+from gemnav_data.progress import BagProgress
 from gemnav_data.sync import choose_stamps, decimate, interpolate, sort_dedupe
 from gemnav_data.trajectory import SegmentConfig, path_length_m, segment
 
@@ -104,6 +105,7 @@ class BagJob:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = "The report table it prints: " + TABLE_LEGEND
     parser.add_argument(
         "paths",
         nargs="+",
@@ -153,13 +155,7 @@ def run(args: argparse.Namespace) -> int:
         BagJob(p, src, grp, args.corpus, corpus_dir, profile, shash, args.overwrite)
         for p, src, grp in zip(recordings, _sources(recordings), _groups(recordings), strict=True)
     ]
-    workers = min(args.workers, len(jobs))
-    if workers <= 1:
-        rows = [process_bag(j, slot=0) for j in jobs]
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(process_bag, j, i % workers) for i, j in enumerate(jobs)]
-            rows = [f.result() for f in futures]
+    rows = run_jobs(jobs, min(args.workers, len(jobs)))
     n_traj = write_index(corpus_dir)
     report = {
         "corpus": args.corpus,
@@ -177,6 +173,23 @@ def run(args: argparse.Namespace) -> int:
         f"{corpus_dir}: {n_traj} trajectories in the index; report: {corpus_dir / fs.REPORT_FILE}"
     )
     return 1 if any(r["status"] == "skipped" for r in rows) else 0
+
+
+def run_jobs(jobs: list[BagJob], workers: int) -> list[dict[str, Any]]:
+    """Every job's report row, in job order; progress as each recording finishes."""
+    rows: list[dict[str, Any]] = [{} for _ in jobs]
+    sizes = [_size(j.path) for j in jobs]
+    with BagProgress(sizes) as progress:
+        if workers <= 1:
+            for i, j in enumerate(jobs):
+                rows[i] = progress.done(process_bag(j, slot=0), sizes[i])
+        else:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                futures = {pool.submit(process_bag, j, i % workers): i for i, j in enumerate(jobs)}
+                for f in as_completed(futures):
+                    i = futures[f]
+                    rows[i] = progress.done(f.result(), sizes[i])
+    return rows
 
 
 def expand_paths(paths: list[Path]) -> list[Path]:
@@ -381,14 +394,10 @@ class _Pass:
         self.first_problem = ""
 
 
-def _read(rec: Recording, spool: Path, bar: Any) -> _Pass:
+def _read(rec: Recording, spool: Path) -> _Pass:
     st = _Pass()
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-    n = 0
     for msg in rec.iter_messages():
-        n += 1
-        if n % 256 == 0:
-            bar.update(256)
         if not isinstance(msg, ImageMsg):
             st.pose_recv.append(msg.recv_ns)
             st.pose_stamp.append(msg.stamp_ns)
@@ -420,27 +429,14 @@ def _read(rec: Recording, spool: Path, bar: Any) -> _Pass:
         st.img_w.append(info.width)
         st.img_h.append(info.height)
         st.img_file.append(k)
-    bar.update(n % 256)
     return st
 
 
 def _extract(job: BagJob, rec: Recording, slot: int) -> dict[str, Any]:
-    from tqdm import tqdm
-
     prof, sel = job.profile, rec.selection
     spool = job.corpus_dir / f"{SPOOL_PREFIX}{job.group}-{os.getpid()}"
     spool.mkdir()
-    total = rec.n_selected()
-    with tqdm(
-        total=total if total >= 0 else None,
-        desc=job.group[:30],
-        unit="msg",
-        position=slot,
-        leave=False,
-        disable=None,
-        file=sys.stderr,
-    ) as bar:
-        st = _read(rec, spool, bar)
+    st = _read(rec, spool)  # progress: one line per recording as it finishes (run_jobs)
     img_t, img_fb = choose_stamps(
         np.frombuffer(st.img_stamp, np.int64), np.frombuffer(st.img_recv, np.int64)
     )
@@ -579,6 +575,16 @@ def _write_bytes_if_changed(data: bytes, path: Path) -> None:
     fs.write_atomic(path, lambda tmp: tmp.write_bytes(data))
 
 
+# What the report table's columns mean: printed under the table and in ``--help``.
+TABLE_LEGEND = (
+    "columns: stamps = time source (header, or receive when header stamps are zero); "
+    "kept = frames written; frames dropped: dup = duplicate stamp, badjpg = corrupt JPEG, "
+    "nopose = no pose within sync_max_gap_s, decim = thinned to the profile's rate_hz, "
+    "nan = non-finite pose, short = in a segment below min_frames; "
+    "segs = trajectories written"
+)
+
+
 def format_report(rows: list[dict[str, Any]]) -> str:
     """The report as a fixed-width table, one line per recording, reasons below."""
     short = {
@@ -608,6 +614,7 @@ def format_report(rows: list[dict[str, Any]]) -> str:
     fmt = "  ".join(f"{{:<{w}}}" for w in widths)
     out = [fmt.format(*head), fmt.format(*("-" * w for w in widths))]
     out += [fmt.format(*ln) for ln in lines]
+    out += textwrap.wrap(TABLE_LEGEND, 100)
     notes = [f"  {r['group']}: {r['reason']}" for r in rows if r.get("reason")]
     notes += [
         f"  {r['group']}: {r['stamp_fallback']} messages had no header stamp; receive time used"

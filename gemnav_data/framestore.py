@@ -93,6 +93,24 @@ class FrameStore:
         return index_fingerprint(self.index)
 
 
+def find_store(frames: str | Path, corpus: str) -> Path:
+    """The corpus folder a ``--frames`` value names: the folder itself when it holds
+    ``index.parquet``, else ``frames/<corpus>``; every command accepts either."""
+    frames = Path(frames)
+    if (frames / INDEX_FILE).is_file() or not corpus:
+        return frames
+    if (frames / corpus).is_dir():
+        return frames / corpus
+    if frames.is_dir() and frames.name == corpus:
+        return frames  # open_store says what it lacks
+    raise GemNavDataError(
+        f"{frames}: no frame store of corpus {corpus!r} here: neither {frames / INDEX_FILE} "
+        f"nor {frames / corpus / INDEX_FILE} exists; pass the folder that `gemnav-data extract "
+        f"--out FRAMES` wrote (FRAMES or FRAMES/{corpus}; `make manifests` writes "
+        "data/synth/frames for the synthetic corpus)"
+    )
+
+
 def open_store(root: str | Path) -> FrameStore:
     """Open ``<frames>/<corpus>``; a clear error if it is missing or half-written."""
     root = Path(root)

@@ -48,14 +48,14 @@ from numpy.typing import NDArray
 from gemnav_data import augment, sampling, splits
 from gemnav_data.build import RNG_MODALITY, load_poses, stage_rng
 from gemnav_data.errors import GemNavDataError
-from gemnav_data.framestore import FRAMES_DIR, FrameStore, open_store
+from gemnav_data.framestore import FRAMES_DIR, FrameStore, find_store, open_store
 from gemnav_data.geometry import wrap_angle
 from gemnav_data.manifest import (
     IMAGE_MODALITIES,
-    MANIFEST_SCHEMA,
     MODALITIES,
     N_WAYPOINTS,
     TARGETS,
+    conform,
     read_meta,
 )
 
@@ -124,13 +124,13 @@ def run_checks(manifest: Path, frames: Path, images: bool = True) -> list[Check]
     """Every check on ``manifest``; ``images=False`` skips frames_exist (a poses-only store)."""
     checks: list[Check] = []
     meta = read_meta(manifest)
-    tab = pq.read_table(manifest)
-    schema_bad = int(tab.schema.remove_metadata() != MANIFEST_SCHEMA)
-    _check("schema", schema_bad, "schema differs from MANIFEST_SCHEMA", checks)
+    tab, schema_bad = conform(pq.read_table(manifest))  # representation changes are fine
+    _check("schema", len(schema_bad), "column differences from the manifest schema: "
+           + "; ".join(schema_bad), checks)
     if schema_bad:
         return checks
     cfg = meta.get("config", {})
-    store = open_store(frames)
+    store = open_store(find_store(frames, str(meta.get("frame_store", {}).get("corpus", ""))))
     poses = load_poses(store)
     fp_bad = int(meta.get("frame_store", {}).get("fingerprint") != store.fingerprint())
     n = tab.num_rows
@@ -336,7 +336,8 @@ def _flip_check(flip_on: bool, traj: NDArray[np.int64], t: NDArray[np.int64], fl
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("manifest", help="manifest .parquet to check")
-    p.add_argument("--frames", required=True, help="the frame store it was built from")
+    p.add_argument("--frames", required=True,
+                   help="the frame store it was built from: FRAMES/<corpus> or FRAMES")
     p.add_argument("--json", action="store_true", help="print the checks as JSON")
     p.add_argument("--poses-only", action="store_true",
                    help="the store has poses but no images (benchmarks): skip frames_exist")

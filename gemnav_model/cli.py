@@ -12,46 +12,48 @@ the recipe. Errors print as ``gemnav-train: error: ...`` and exit with status 2.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, get_origin
 
+from gemnav_data.cliopts import HelpFormatter, add_version, device_arg, dtype_arg
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.manifest import MODALITY_NAMES
 
 # Flag spellings that differ from the field name.
 ALIASES = {"manifests": "--manifest", "mix_weights": "--mix"}
+# Fields whose flag values are checked (and aliases resolved) by the shared vocabulary.
+PARSERS: dict[str, Callable[[str], Any]] = {"dtype": dtype_arg, "device": device_arg}
 
 
 def _train_parser() -> argparse.ArgumentParser:
-    from gemnav_model.config import FIELD_TYPES, TrainConfig, field_help
+    from gemnav_model.config import FIELD_TYPES, field_help
 
     p = argparse.ArgumentParser(
-        prog="gemnav-train", description="Train one LoRA phase on a manifest mix."
+        prog="gemnav-train",
+        description="Train one LoRA phase on a manifest mix.",
+        formatter_class=HelpFormatter,
     )
-    p.add_argument("--recipe", help="training recipe TOML (keys = the flags below, with _)")
+    add_version(p)
+    p.add_argument("--recipe", help="training recipe TOML (keys: the flags below, with _)")
     p.add_argument(
         "--resume", action="store_true", help="continue the run in --out from its last checkpoint"
     )
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
     helps = field_help()
-    defaults = TrainConfig().as_dict()
     for name, typ in FIELD_TYPES.items():
         flag = ALIASES.get(name, "--" + name.replace("_", "-"))
         if get_origin(typ) is tuple:
-            p.add_argument(
-                flag,
-                dest=name,
-                action="append",
-                default=None,
-                help=f"{helps.get(name, '')} (repeat or comma-separate; default {defaults[name]})",
+            text = re.sub(
+                r" \((default|required)", r"; repeat or comma-separate (\1", helps[name], count=1
             )
+            p.add_argument(flag, dest=name, action="append", default=None, help=text)
         else:
-            conv: Callable[[str], Any] = typ
-            text = f"{helps.get(name, '')} (default {defaults[name]!r})"
-            p.add_argument(flag, dest=name, type=conv, default=None, help=text)
+            conv: Callable[[str], Any] = PARSERS.get(name, typ)
+            p.add_argument(flag, dest=name, type=conv, default=None, help=helps[name])
     return p
 
 
@@ -78,29 +80,45 @@ def train_main(argv: list[str] | None = None) -> int:
 
 
 def _model_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="gemnav-model", description="Model utilities.")
+    p = argparse.ArgumentParser(
+        prog="gemnav-model", description="Model utilities.", formatter_class=HelpFormatter
+    )
+    add_version(p)
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
     t = sub.add_parser(
-        "make-tiny", help="write a tiny random Gemma 4 checkpoint folder (tests, defaults)"
+        "make-tiny",
+        help="write a tiny random Gemma 4 checkpoint folder (tests, defaults)",
+        formatter_class=HelpFormatter,
     )
-    t.add_argument("dir", type=Path)
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--overwrite", action="store_true")
+    add_version(t, "gemnav-model make-tiny")
+    t.add_argument("dir", type=Path, help="folder to write (config, weights, tokenizer)")
+    t.add_argument("--seed", type=int, default=0, help="seed of the random weights")
+    t.add_argument("--overwrite", action="store_true", help="replace a checkpoint already in DIR")
     s = sub.add_parser(
-        "show-prompt", help="print what the model sees for one manifest row, and its target"
+        "show-prompt",
+        help="print what the model sees for one manifest row, and its target",
+        formatter_class=HelpFormatter,
     )
-    s.add_argument("--manifest", required=True, type=Path)
+    add_version(s, "gemnav-model show-prompt")
+    s.add_argument("--manifest", required=True, type=Path, help="manifest .parquet file")
     s.add_argument(
-        "--frames", required=True, type=Path, help="frame-store corpus folder or its parent"
+        "--frames", required=True, type=Path, help="frame store: FRAMES/<corpus> or FRAMES"
     )
     s.add_argument(
-        "--row", required=True, type=int, help="row number in the manifest file (0-based)"
+        "--row", required=True, type=int, help="row number in the manifest file, 0-based"
     )
     s.add_argument(
         "--model", type=Path, help="Gemma 4 folder whose tokenizer to use (default: the tiny one)"
     )
-    s.add_argument("--crop", default="stretch", choices=("stretch", "top", "center"))
-    s.add_argument("--max-soft-tokens", type=int, default=None, help="image-token budget override")
+    s.add_argument(
+        "--crop", default="stretch", choices=("stretch", "top", "center"), help="crop mode"
+    )
+    s.add_argument(
+        "--max-soft-tokens",
+        type=int,
+        default=None,
+        help="image-token budget 70|140|280|560|1120 (default: the model folder's)",
+    )
     return p
 
 

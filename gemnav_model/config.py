@@ -14,47 +14,53 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
+from gemnav_data.cliopts import DEVICE_HELP, DTYPE_HELP
 from gemnav_data.recipes import read_toml
 from gemnav_model.errors import GemNavModelError
 from gemnav_model.images import CROP_MODES
 from gemnav_model.loading import SOFT_TOKEN_BUDGETS
 
 
+def opt(default: Any, help: str) -> Any:
+    """A config field with its ``--help`` text (one line, in code)."""
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
 @dataclass(frozen=True)
 class TrainConfig:
-    """One training phase. Field comments are the ``--help`` text."""
+    """One training phase. Each field's ``help`` metadata is its ``--help`` line."""
 
-    model: str = ""  # local Gemma 4 checkpoint folder (e.g. Gemma-4-E2B-it, or make-tiny's)
-    manifests: tuple[str, ...] = ()  # manifest files; relative names resolve under manifest_dir
-    mix_weights: tuple[float, ...] = ()  # per-manifest sampling weights (empty: all 1), e.g. 1,3
-    frames: tuple[str, ...] = ("frames",)  # frame stores: corpus folders or folders above <corpus>/
-    manifest_dir: str = "manifests"  # where relative manifest names are looked up
-    runs_dir: str = "runs"  # where a bare init_adapter name is looked up
-    out: str = ""  # RUN_DIR this phase writes
-    name: str = ""  # phase name recorded in gemnav.json (default: the RUN_DIR name)
-    split: str = "train"  # manifest split trained on
-    steps: int = 40_000  # optimiser steps (fixed budget)
-    grad_accum: int = 1  # micro-batches (of 1 sample) per optimiser step
-    lr: float = 1e-4  # AdamW peak learning rate
-    warmup_steps: int = 500  # linear warm-up from 0 to lr, then constant
-    weight_decay: float = 0.0  # AdamW weight decay (the paper gives none)
-    max_grad_norm: float = 1.0  # gradient clipping (0 disables)
-    lambda_aux: float = 0.1  # weight of the soft-decoded regression loss (0: CE only)
-    lora_rank: int = 32  # LoRA r
-    lora_alpha: int = 16  # LoRA alpha
-    lora_dropout: float = 0.0  # LoRA dropout
-    init_adapter: str = ""  # warm start from this run folder's adapter (fresh optimiser)
-    history: int = -1  # history depth h; -1 takes it from the manifest
-    crop: str = "stretch"  # stretch | top | center (appendix "Crop-mode ablation")
-    image_size: int = 224  # square input size, pixels
-    max_soft_tokens: int = 0  # image-token budget (70/140/280/560/1120); 0: the model folder's
-    seed: int = 0  # data order and LoRA init
-    save_every: int = 1000  # resumable checkpoint every N steps (0: only at the end)
-    log_every: int = 10  # metrics.jsonl line every N steps
-    num_workers: int = 2  # DataLoader worker processes
-    device: str = "auto"  # auto | cpu | cuda | cuda:N
-    dtype: str = "auto"  # auto (bf16 on GPU, fp32 on CPU) | float32 | bfloat16
-    grad_checkpointing: str = "auto"  # auto (on GPU) | on | off
+    model: str = opt("", "local Gemma 4 checkpoint folder, e.g. make-tiny's (required)")
+    manifests: tuple[str, ...] = opt((), "manifests; relative ones under --manifest-dir (required)")
+    mix_weights: tuple[float, ...] = opt((), "weight per manifest, e.g. 1,3 (default: 1 each)")
+    frames: tuple[str, ...] = opt(("frames",), "frame stores: FRAMES/<corpus> or FRAMES")
+    manifest_dir: str = opt("manifests", "where relative manifest names are looked up")
+    runs_dir: str = opt("runs", "where a bare init_adapter name is looked up")
+    out: str = opt("", "RUN_DIR this phase writes (required)")
+    name: str = opt("", "phase name recorded in gemnav.json (default: the RUN_DIR name)")
+    split: str = opt("train", "manifest split trained on")
+    steps: int = opt(40_000, "optimiser steps (fixed budget)")
+    grad_accum: int = opt(1, "micro-batches (of 1 sample) per optimiser step")
+    lr: float = opt(1e-4, "AdamW peak learning rate")
+    warmup_steps: int = opt(500, "linear warm-up from 0 to lr, then constant")
+    weight_decay: float = opt(0.0, "AdamW weight decay (the paper gives none)")
+    max_grad_norm: float = opt(1.0, "gradient clipping (0 disables)")
+    lambda_aux: float = opt(0.1, "weight of the soft-decoded regression loss (0: CE only)")
+    lora_rank: int = opt(32, "LoRA r")
+    lora_alpha: int = opt(16, "LoRA alpha")
+    lora_dropout: float = opt(0.0, "LoRA dropout")
+    init_adapter: str = opt("", "warm start from this run folder's adapter (fresh optimiser)")
+    history: int = opt(-1, "history depth h; -1 takes it from the manifest")
+    crop: str = opt("stretch", "stretch | top | center (the paper's crop-mode ablation)")
+    image_size: int = opt(224, "square input size, pixels")
+    max_soft_tokens: int = opt(0, "image-token budget 70|140|280|560|1120; 0: the model folder's")
+    seed: int = opt(0, "data order and LoRA init")
+    save_every: int = opt(1000, "resumable checkpoint every N steps (0: only at the end)")
+    log_every: int = opt(10, "metrics.jsonl line every N steps")
+    num_workers: int = opt(2, "DataLoader worker processes")
+    device: str = opt("auto", DEVICE_HELP)
+    dtype: str = opt("auto", DTYPE_HELP)
+    grad_checkpointing: str = opt("auto", "auto (on a GPU) | on | off")
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -63,19 +69,19 @@ class TrainConfig:
 
 FIELD_TYPES: dict[str, Any] = dict(get_type_hints(TrainConfig))
 VALID_KEYS = tuple(FIELD_TYPES)
-_HELP: dict[str, str] = {}
 
 
 def field_help() -> dict[str, str]:
-    """Each field's comment in the class body, for ``--help``."""
-    if not _HELP:
-        import inspect
-
-        for line in inspect.getsource(TrainConfig).splitlines():
-            name, _, rest = line.strip().partition(":")
-            if name in FIELD_TYPES and "#" in rest:
-                _HELP[name] = rest.split("#", 1)[1].strip()
-    return _HELP
+    """Each field's one-line ``--help`` text, ending with its default."""
+    out = {}
+    for f in dataclasses.fields(TrainConfig):
+        text = str(f.metadata.get("help", ""))
+        if "default" not in text and not text.endswith("(required)"):
+            value = f.default
+            shown = ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+            text = f"{text} (default: {shown or 'none'})"
+        out[f.name] = text
+    return out
 
 
 def _coerce(key: str, value: Any, problems: list[str], where: str) -> Any:
@@ -180,7 +186,7 @@ def validate(cfg: TrainConfig) -> None:
     if cfg.grad_checkpointing not in ("auto", "on", "off"):
         p.append(f"grad_checkpointing: auto | on | off, got {cfg.grad_checkpointing!r}")
     if cfg.dtype not in ("auto", "float32", "fp32", "bfloat16", "bf16"):
-        p.append(f"dtype: auto | float32 | bfloat16, got {cfg.dtype!r}")
+        p.append(f"dtype: auto | float32 (fp32) | bfloat16 (bf16), got {cfg.dtype!r}")
     if not (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:")):
         p.append(f"device: auto | cpu | cuda | cuda:N, got {cfg.device!r}")
     if p:

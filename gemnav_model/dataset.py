@@ -23,7 +23,7 @@ import pandas as pd
 import torch
 from torch.utils.data import Dataset
 
-from gemnav_data.framestore import INDEX_FILE, FrameStore, frame_name, open_store
+from gemnav_data.framestore import INDEX_FILE, FrameStore, find_store, frame_name, open_store
 from gemnav_data.manifest import (
     IMAGE_MODALITIES,
     MODALITIES,
@@ -51,7 +51,7 @@ def resolve_store(frames: str | Path | Sequence[str | Path], corpus: str) -> Fra
     if len(direct) == 1 or (direct and len(roots) == 1):
         return open_store(direct[0])
     if len(roots) == 1:
-        return open_store(roots[0] / corpus)  # its error message says what is missing
+        return open_store(find_store(roots[0], corpus))  # its error says what is missing
     raise GemNavModelError(
         f"no frame store for corpus {corpus!r} under {[str(r) for r in roots]}; "
         f"pass --frames with the folder holding {corpus}/index.parquet"

@@ -35,8 +35,8 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
-import torch
 
+from gemnav_data.cliopts import HelpFormatter, add_dtype_device, add_version
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.framestore import write_atomic
 from gemnav_data.manifest import MODALITY_NAMES, N_WAYPOINTS
@@ -262,23 +262,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--manifest", type=Path, required=True, help="in-distribution manifest (e.g. SCAND)"
     )
     p.add_argument(
-        "--frames",
-        type=Path,
-        required=True,
-        help="its frame store (corpus folder or the one above)",
+        "--frames", type=Path, required=True, help="its frame store: FRAMES/<corpus> or FRAMES"
     )
     p.add_argument(
         "--manifest-ood", type=Path, help="out-of-distribution manifest (e.g. TokenWalker)"
     )
-    p.add_argument("--frames-ood", type=Path, help="its frame store")
+    p.add_argument("--frames-ood", type=Path, help="its frame store: FRAMES/<corpus> or FRAMES")
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--split", help="evaluate every row of this split instead of the eval_subset")
-    p.add_argument("--limit", type=int, help="evaluate only the first N selected rows")
+    p.add_argument(
+        "--split", help="evaluate every row of this split (default: the eval_subset rows)"
+    )
+    p.add_argument("--limit", type=int, help="evaluate the first N selected rows (default: all)")
     p.add_argument("--history", type=int, help="history window override (default: the adapter's h)")
-    p.add_argument("--decode", choices=(*DECODE_MODES, "both"), default="both")
+    p.add_argument(
+        "--decode",
+        choices=(*DECODE_MODES, "both"),
+        default="both",
+        help="waypoint decoding: continuous (soft), snapped (bin centres) or both",
+    )
     p.add_argument("--plot", action="store_true", help="write predictions_<set>.png sample cards")
-    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    p.add_argument("--dtype", default="auto", help="auto (bf16 on GPU, fp32 on CPU) | bf16 | fp32")
+    add_dtype_device(p)
     p.add_argument(
         "--baseline", action="store_true", help="no static cache / feature reuse (same tokens)"
     )
@@ -398,8 +401,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="gemnav-eval",
         description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
+    add_version(parser)
     add_arguments(parser)
     args = parser.parse_args(argv)
     try:

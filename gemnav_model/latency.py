@@ -39,10 +39,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from gemnav_data.cliopts import HelpFormatter, add_dtype_device, add_version
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.manifest import MODALITY_EGO_POSE, MODALITY_POSE
 from gemnav_model.errors import GemNavModelError
-from gemnav_model.loading import load_processor, resolve_dtype
+from gemnav_model.loading import load_processor, resolve_device, resolve_dtype
 from gemnav_model.policy import Policy
 from gemnav_model.prompt import PromptInputs, encode
 from gemnav_model.tokens import TokenMap
@@ -396,7 +397,7 @@ def _int_list(text: str) -> list[int]:
 
 def add_latency_arguments(p: argparse.ArgumentParser) -> None:
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--model", type=Path, help="base checkpoint folder")
+    src.add_argument("--model", type=Path, help="base checkpoint folder (default: --tiny)")
     src.add_argument(
         "--random-e2b",
         action="store_true",
@@ -407,7 +408,7 @@ def add_latency_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="build the tiny checkpoint in a temp folder (the default)",
     )
-    p.add_argument("--adapter", type=Path, help="RUN_DIR of gemnav-train")
+    p.add_argument("--adapter", type=Path, help="RUN_DIR of gemnav-train (default: none)")
     p.add_argument("--runs", type=int, default=50, help="timed steps per configuration and mode")
     p.add_argument(
         "--warmup", type=int, default=5, help="untimed steps first (compilation happens here)"
@@ -415,8 +416,7 @@ def add_latency_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--json", action="store_true", help="one JSON object per line per configuration and mode"
     )
-    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    p.add_argument("--dtype", default="auto", help="auto (bf16 on GPU, fp32 on CPU) | bf16 | fp32")
+    add_dtype_device(p)
     p.add_argument(
         "--compile",
         choices=("on", "off"),
@@ -430,13 +430,16 @@ def add_latency_arguments(p: argparse.ArgumentParser) -> None:
         help="suppress end tokens so both modes decode 18 tokens (auto: on without an adapter)",
     )
     p.add_argument(
-        "--histories", type=_int_list, default=[0, 2, 4], help="history depths, e.g. 0,2,4"
+        "--histories", type=_int_list, default=[0, 2, 4], help="history depths, comma-separated"
     )
     p.add_argument(
-        "--goals", type=lambda s: s.split(","), default=list(GOALS), help="pose,pose+ego"
+        "--goals",
+        type=lambda s: s.split(","),
+        default=list(GOALS),
+        help="goal inputs, comma-separated: pose and/or pose+ego",
     )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic camera frames")
     p.add_argument(
         "--shrink-e2b", action="store_true", help=argparse.SUPPRESS
     )  # CPU smoke of --random-e2b
@@ -453,21 +456,27 @@ def _validate(args: argparse.Namespace) -> None:
         problems.append(f"--histories must be depths >= 0, got {args.histories}")
     if args.random_e2b and args.adapter is not None:
         problems.append("--random-e2b takes no --adapter (its weights are random)")
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        problems.append(f"--device {args.device}: no CUDA device here; use --device cpu")
+    try:
+        args.device = resolve_device(args.device)
+    except GemNavModelError as exc:
+        problems.append(f"--device: {exc}")
     if problems:
         raise GemNavModelError("; ".join(problems))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="gemnav-bench", description="GemNav benchmarks")
+    parser = argparse.ArgumentParser(
+        prog="gemnav-bench", description="GemNav benchmarks", formatter_class=HelpFormatter
+    )
+    add_version(parser)
     sub = parser.add_subparsers(dest="command", required=True)
     lat = sub.add_parser(
         "latency",
         help="baseline vs optimised policy latency",
         description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
+    add_version(lat, "gemnav-bench latency")
     add_latency_arguments(lat)
     args = parser.parse_args(argv)
     try:

@@ -169,6 +169,41 @@ def load_processor(model_dir: str | Path, max_soft_tokens: int | None = None) ->
     )
 
 
+# How to get a torch that can use a GPU; the Makefile installs the CPU wheel by default.
+CUDA_HINT = (
+    "install a CUDA build of torch: `make install CUDA=1` (or "
+    "`pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cu128`), "
+    "or use device='cpu'"
+)
+
+
+def resolve_device(device: str | torch.device | None) -> torch.device:
+    """``auto`` (or None): cuda when torch sees a GPU, else cpu. Asking for cuda where torch
+    cannot use one is an error that says how to get a CUDA torch."""
+    if device is None or device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise GemNavModelError(f"device {device!r}: {exc}; use auto, cpu, cuda or cuda:N") from exc
+    if dev.type == "cuda":
+        if torch.version.cuda is None:
+            raise GemNavModelError(
+                f"device {str(device)!r}: this torch ({torch.__version__}) is a CPU-only build; "
+                + CUDA_HINT
+            )
+        if not torch.cuda.is_available():
+            raise GemNavModelError(
+                f"device {str(device)!r}: torch {torch.__version__} has CUDA support but sees no "
+                "GPU (check the driver and CUDA_VISIBLE_DEVICES), or use device='cpu'"
+            )
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise GemNavModelError(
+                f"device {str(device)!r}: only {torch.cuda.device_count()} GPU(s) visible"
+            )
+    return dev
+
+
 def resolve_dtype(device: str | torch.device, dtype: str | torch.dtype | None) -> torch.dtype:
     """bf16 on a GPU, fp32 on CPU unless asked otherwise."""
     if isinstance(dtype, torch.dtype):
@@ -194,6 +229,7 @@ def load_model(
     dtype: str | torch.dtype | None = None,
 ) -> Gemma4ForConditionalGeneration:
     model_dir = Path(model_dir)
+    device = resolve_device(device)
     read_config(model_dir)
     torch_dtype = resolve_dtype(device, dtype)
     try:

@@ -78,7 +78,13 @@ from gemnav_model.inputs import (
     modality_of,
     view,
 )
-from gemnav_model.loading import load_model, load_processor, model_fingerprint, resolve_dtype
+from gemnav_model.loading import (
+    load_model,
+    load_processor,
+    model_fingerprint,
+    resolve_device,
+    resolve_dtype,
+)
 from gemnav_model.lora import LoraSettings, apply_lora, load_adapter_weights, read_adapter_config
 from gemnav_model.prompt import PromptInputs, encode, has_goal_image
 from gemnav_model.run import check_compatible, read_run_info
@@ -192,7 +198,7 @@ class Policy:
         model_dir: str | Path | None = None,
         adapter_dir: str | Path | None = None,
         *,
-        device: str = "cpu",
+        device: str = "auto",
         dtype: str | None = None,
         optimized: bool = True,
         compile: bool | None = None,
@@ -206,6 +212,7 @@ class Policy:
         Refuses an adapter whose recorded base-model fingerprint or token mapping differs from
         the model's. ``history`` overrides the adapter's window (the unmatched-window runs).
         """
+        dev = resolve_device(device)  # before any work: a CPU-only torch says what to do
         info = read_run_info(adapter_dir) if adapter_dir is not None else None
         if model_dir is None:
             if info is None:
@@ -219,7 +226,7 @@ class Policy:
         token_map = TokenMap.from_tokenizer(processor.tokenizer, source=f"{model_dir} tokenizer")
         if adapter_dir is not None:
             info = check_compatible(adapter_dir, model_fingerprint(model_dir), token_map)
-        model = load_model(model_dir, device=device, dtype=resolve_dtype(device, dtype))
+        model = load_model(model_dir, device=dev, dtype=resolve_dtype(dev, dtype))
         if info is not None and adapter_dir is not None:
             # The LoRA shape as peft saved it; load_adapter_weights then checks the tensors.
             peft_cfg = read_adapter_config(adapter_dir)

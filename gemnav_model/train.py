@@ -44,7 +44,13 @@ from gemnav_model.checkpoint import (
 from gemnav_model.config import TrainConfig
 from gemnav_model.dataset import ManifestDataset, collate_single, model_inputs
 from gemnav_model.errors import GemNavModelError
-from gemnav_model.loading import load_model, load_processor, model_fingerprint, resolve_dtype
+from gemnav_model.loading import (
+    load_model,
+    load_processor,
+    model_fingerprint,
+    resolve_device,
+    resolve_dtype,
+)
 from gemnav_model.lora import (
     LoraSettings,
     apply_lora,
@@ -110,7 +116,7 @@ def pick_device(cfg: TrainConfig, d: Dist) -> torch.device:
             else torch.device("cpu")
         )
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-        raise GemNavModelError(f"device {cfg.device!r} asked for, but no CUDA device is available")
+        resolve_device(cfg.device)  # raises, saying how to get a CUDA torch
     return torch.device(f"cuda:{d.local_rank}" if cfg.device == "cuda" else cfg.device)
 
 

@@ -238,4 +238,4 @@ def test_unknown_schema_version_is_refused(manifest: Path, store: Path, tmp_path
     for argv in (["validate", str(out), "--frames", str(store)], ["inspect", str(out)]):
         assert main(argv) == 2
         err = capsys.readouterr().err
-        assert "schema_version 99" in err and "version 1" in err and str(out) in err
+        assert "schema_version 99" in err and "versions 1, 2" in err and str(out) in err
