@@ -138,7 +138,7 @@ def generate(
     if mm_encoder_outputs is not None:
         kwargs["mm_encoder_outputs"] = dict(mm_encoder_outputs)
     if cache is not None:
-        kwargs["past_key_values"] = cache
+        kwargs["cache"] = cache  # transformers 5 name (past_key_values is deprecated)
     if options.compile:
         kwargs["compile_config"] = _compile_config(model, options)
     else:
