@@ -174,5 +174,5 @@ def test_version_1_still_reads(manifest: Path, store: Path, tmp_path: Path) -> N
     assert load_manifest(path)["modality"].notna().all()
     meta["schema_version"] = 99
     pq.write_table(v1.replace_schema_metadata({META_KEY: json.dumps(meta).encode()}), path)
-    with pytest.raises(GemNavDataError, match="schema_version 99.*reads versions 1, 2"):
+    with pytest.raises(GemNavDataError, match=r"schema_version 99.*reads versions 1, 2"):
         read_meta(path)
