@@ -4,12 +4,18 @@
 #
 # Real recordings:  make manifests SCAND=/data/scand TOKENWALKER=/data/tokenwalker
 # (folders of bags / recordings; each may be given alone, the other corpus stays synthetic).
+# Every target runs the tools from $(VENV)/bin, so no activated venv is needed.
+# A GPU:  make install CUDA=1  (torch==2.13.0 from the PyTorch CUDA index, CUDA_TAG=cu128), or
+# TORCH_INDEX=<pip index URL> for any other torch build.
 
 SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+CUDA ?=
+CUDA_TAG ?= cu128
+TORCH_INDEX ?= $(if $(CUDA),https://download.pytorch.org/whl/$(CUDA_TAG))
 
 SCAND ?=
 TOKENWALKER ?=
@@ -36,14 +42,21 @@ TW_OUT := $(patsubst recipes/manifests/%.toml,$(MANIFESTS)/%.parquet,$(TW_RECIPE
 .PHONY: all install manifests frames test lint typecheck bench chain clean
 all: manifests
 
-# One virtual environment for everything; torch is the CPU wheel (an unpinned torch pulls CUDA).
+# One virtual environment for everything; torch is the CPU wheel (an unpinned torch pulls CUDA)
+# unless TORCH_INDEX (or CUDA=1) names where a GPU build comes from.
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q torch==2.13.0 $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX) --extra-index-url https://pypi.org/simple)
 	$(PY) -m pip install -q -e '.[model,dev]'
 	touch $@
 install: $(STAMP)
+ifneq ($(CUDA),)
+	@$(PY) -c "import sys, torch; sys.exit(0 if torch.version.cuda else 1)" || { \
+	    $(PY) -m pip uninstall -q -y torch && \
+	    $(PY) -m pip install -q torch==2.13.0 --index-url $(TORCH_INDEX) --extra-index-url https://pypi.org/simple; }
+endif
+	@$(PY) -c "import torch; print('torch', torch.__version__, '| CUDA build:', torch.version.cuda, '| GPU visible:', torch.cuda.is_available())"
 
 # --- frame stores ----------------------------------------------------------------------------
 $(SYNTH)/bags/scand/.done: | $(STAMP)
@@ -96,7 +109,12 @@ STEPS ?= 4
 RUNS ?= runs
 chain: manifests
 	test -d $(MODEL) || $(BIN)/gemnav-model make-tiny $(MODEL)
-	bash scripts/chain.sh $(MODEL) $(H) $(STEPS) $(SCAND_FRAMES) $(MANIFESTS) $(RUNS)
+	TRAIN="$${TRAIN:-$(BIN)/gemnav-train}" bash scripts/chain.sh $(MODEL) $(H) $(STEPS) $(SCAND_FRAMES) $(MANIFESTS) $(RUNS)
+
+# --- latency benchmark on the tiny model (BENCH_ARGS="--model DIR --adapter RUN" for a real one)
+BENCH_ARGS ?= --tiny --runs 10 --warmup 2
+bench: | $(STAMP)
+	$(BIN)/gemnav-bench latency $(BENCH_ARGS)
 
 clean:
 	rm -rf $(SYNTH) $(MANIFESTS)/*.parquet

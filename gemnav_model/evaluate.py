@@ -40,6 +40,7 @@ from gemnav_data.cliopts import HelpFormatter, add_dtype_device, add_version
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.framestore import write_atomic
 from gemnav_data.manifest import MODALITY_NAMES, N_WAYPOINTS
+from gemnav_data.progress import Progress
 from gemnav_model.dataset import ManifestDataset
 from gemnav_model.errors import GemNavModelError
 from gemnav_model.generation import DECODE_MODES, Prediction
@@ -135,12 +136,11 @@ def run_set(
                 file=sys.stderr,
             )
         ds.use_history_window(history)
-    from tqdm import tqdm
-
-    preds = [
-        policy.predict(ds.prompt_inputs(int(i)))
-        for i in tqdm(rows, desc=f"gemnav-eval {es.name}", disable=not progress, file=sys.stderr)
-    ]
+    preds = []
+    with Progress(len(rows), f"gemnav-eval {es.name}", "row", quiet=not progress) as bar:
+        for i in rows:
+            preds.append(policy.predict(ds.prompt_inputs(int(i))))
+            bar.update(1)
     return SetResult(es.name, ds, rows, preds, what)
 
 

@@ -42,6 +42,7 @@ import torch
 from gemnav_data.cliopts import HelpFormatter, add_dtype_device, add_version
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.manifest import MODALITY_EGO_POSE, MODALITY_POSE
+from gemnav_data.progress import Progress
 from gemnav_model.errors import GemNavModelError
 from gemnav_model.loading import load_processor, resolve_device, resolve_dtype
 from gemnav_model.policy import Policy
@@ -277,7 +278,9 @@ def latency(args: argparse.Namespace) -> int:
         policy.reserve_cache(longest_prompt(policy, max(args.histories)))
         # Compile every prompt shape before anything is timed: the first shapes are compiled
         # static, then torch recompiles once with dynamic sizes; none of that is latency.
+        bar = Progress(len(args.goals) * len(args.histories), "gemnav-bench latency", "config")
         if policy.compile:
+            bar.write("gemnav-bench: compiling the decode step for each prompt shape (untimed)")
             for goal in args.goals:
                 for h in args.histories:
                     _step(policy.variant(optimized=True, history=h), goal, h, 0, pool, goal_image)
@@ -285,6 +288,9 @@ def latency(args: argparse.Namespace) -> int:
         for goal in args.goals:
             for h in args.histories:
                 config = f"{goal} h={h}"
+                bar.write(
+                    f"gemnav-bench: {config}: {args.warmup} warm-up + {args.runs} timed steps each"
+                )
                 policies = {
                     "baseline": policy.variant(optimized=False, history=h, compile=False),
                     "optimized": policy.variant(optimized=True, history=h, compile=policy.compile),
@@ -312,6 +318,8 @@ def latency(args: argparse.Namespace) -> int:
                     print(json.dumps(rows[-2]), flush=True)
                     print(json.dumps(rows[-1]), flush=True)
                     print(verdict(rows[-2], rows[-1]), file=sys.stderr, flush=True)
+                bar.update(1)
+        bar.close()
         what = optimizations(policy.compile, policy.model.device.type)
     if args.json:
         print(what, file=sys.stderr)

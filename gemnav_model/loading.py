@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,9 @@ from transformers import AutoTokenizer, Gemma4ForConditionalGeneration
 from transformers.models.gemma4.image_processing_pil_gemma4 import Gemma4ImageProcessorPil
 from transformers.models.gemma4.processing_gemma4 import Gemma4Processor
 from transformers.processing_utils import ProcessorMixin
+from transformers.utils import logging as hf_logging
 
+from gemnav_data.progress import choose_mode
 from gemnav_model.errors import GemNavModelError
 
 CHAT_TEMPLATE_FILE = "chat_template.jinja"
@@ -223,6 +226,13 @@ def resolve_dtype(device: str | torch.device, dtype: str | torch.dtype | None) -
     return table[dtype]
 
 
+def quiet_hf_bars() -> None:
+    """transformers' own tqdm bars ("Loading weights", "Writing model shards") only on a
+    terminal: in a log file they are a spray of carriage returns."""
+    if choose_mode(sys.stderr) != "bar":
+        hf_logging.disable_progress_bar()
+
+
 def load_model(
     model_dir: str | Path,
     device: str | torch.device = "cpu",
@@ -232,6 +242,7 @@ def load_model(
     device = resolve_device(device)
     read_config(model_dir)
     torch_dtype = resolve_dtype(device, dtype)
+    quiet_hf_bars()
     try:
         model = Gemma4ForConditionalGeneration.from_pretrained(
             str(model_dir), dtype=torch_dtype, local_files_only=True

@@ -25,7 +25,7 @@ from transformers.models.gemma.tokenization_gemma import GemmaTokenizer
 from transformers.models.gemma4.image_processing_pil_gemma4 import Gemma4ImageProcessorPil
 
 from gemnav_model.errors import GemNavModelError
-from gemnav_model.loading import CHAT_TEMPLATE_FILE
+from gemnav_model.loading import CHAT_TEMPLATE_FILE, quiet_hf_bars
 
 VOCAB_SIZE = 512
 N_UNUSED = 99
@@ -172,6 +172,7 @@ def make_tiny(
             # A trained head has well-separated rows; std 0.3 gives logits of +-20.
             with torch.no_grad():
                 model.get_input_embeddings().weight.normal_(0.0, TINY_EMBED_STD)
+        quiet_hf_bars()
         model.save_pretrained(str(tmp))
         tokenizer.save_pretrained(str(tmp))
         Gemma4ImageProcessorPil(max_soft_tokens=max_soft_tokens).save_pretrained(str(tmp))

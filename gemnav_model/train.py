@@ -30,9 +30,9 @@ import numpy as np
 import torch
 from peft import set_peft_model_state_dict
 from torch.utils.data import ConcatDataset, DataLoader
-from tqdm import tqdm
 
 from gemnav_data.framestore import write_json_atomic
+from gemnav_data.progress import Progress
 from gemnav_model import config as configmod
 from gemnav_model.checkpoint import (
     STATE_FILE,
@@ -307,13 +307,9 @@ def train(
     train_model.train()
 
     batches = iter(loader)
-    bar = tqdm(
-        total=cfg.steps,
-        initial=start_step,
-        disable=not d.main,
-        desc=cfg.name or out.name,
-        dynamic_ncols=True,
-    )
+    bar = Progress(
+        cfg.steps, cfg.name or out.name, "step", initial=start_step, quiet=not d.main
+    )  # a bar on a terminal, a line every 30 s in a log
     t_log, n_since = time.perf_counter(), 0
     seen: list[list[int]] = []  # [manifest index, sample_id] of each sample since the last log
     for step in range(start_step, cfg.steps):
@@ -351,8 +347,7 @@ def train(
         n_since += cfg.grad_accum * d.world
         means = _mean_over_ranks(sums / cfg.grad_accum, d)
         done = step + 1
-        bar.update(1)
-        bar.set_postfix(loss=f"{means[0]:.4f}")
+        bar.update(1, postfix=f"loss {means[0]:.4f}")
         if done % cfg.log_every == 0 or done == cfg.steps:
             rank_samples = _gather_over_ranks(seen, d)  # every rank takes part
             seen = []

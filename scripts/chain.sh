@@ -13,7 +13,8 @@
 #     MODEL_DIR     local Gemma 4 folder (Gemma-4-E2B-it, or `gemnav-model make-tiny DIR`)
 #     H             history depth: 0, 2 or 4 (manifests scand_d_h{H}_m*.parquet)
 #     STEPS         steps per phase (default: the recipes' 40000); a few for the tiny model
-#     FRAMES_DIR    folder holding the corpus frame stores, e.g. data/frames (default: frames)
+#     FRAMES_DIR    frame store: the folder holding scand/ (default: data/synth/frames, what
+#                   `make manifests` writes for the synthetic corpus)
 #     MANIFEST_DIR  default: manifests
 #     RUNS_DIR      default: runs; phases go to RUNS_DIR/${CHAIN}_h${H}_<crop>/{seed,...,C2}
 #   Environment:
@@ -23,28 +24,38 @@
 #     CROP=         override the recipes' crop mode for every phase (stretch, top or center);
 #                   unset: each recipe's own (the folder name uses the seed recipe's)
 #     EXTRA="..."   more gemnav-train flags for every phase (e.g. "--num-workers 4")
-#     TRAIN=gemnav-train   the trainer; several GPUs: TRAIN="torchrun --nproc-per-node 4 $(command -v gemnav-train)"
+#     TRAIN=...     the trainer (default: the repository's .venv/bin/gemnav-train, else gemnav-train
+#                   on PATH); several GPUs: TRAIN="torchrun --nproc-per-node 4 .venv/bin/gemnav-train"
 #
 # Rerunning the same command continues a chain: finished phases (gemnav.json present) are skipped
 # and an interrupted phase resumes from its last checkpoint.
 set -euo pipefail
 
 if [[ $# -lt 2 ]]; then
-    sed -n '2,30p' "$0" >&2
+    sed -n '2,33p' "$0" >&2
     exit 2
 fi
 MODEL_DIR=$1
 H=$2
 STEPS=${3:-}
-FRAMES_DIR=${4:-frames}
+FRAMES_DIR=${4:-data/synth/frames}
 MANIFEST_DIR=${5:-manifests}
 RUNS_DIR=${6:-runs}
 CHAIN=${CHAIN:-chain}
 CROP=${CROP:-}
-TRAIN=${TRAIN:-gemnav-train}
 read -r -a EXTRA_ARGS <<< "${EXTRA:-}"
 
 HERE=$(cd "$(dirname "$0")/.." && pwd)
+if [[ -z "${TRAIN:-}" ]]; then
+    if [[ -x "$HERE/.venv/bin/gemnav-train" ]]; then
+        TRAIN="$HERE/.venv/bin/gemnav-train"
+    elif command -v gemnav-train >/dev/null; then
+        TRAIN=gemnav-train
+    else
+        echo "chain.sh: no gemnav-train: run \`make install\` (it creates $HERE/.venv) or set TRAIN=" >&2
+        exit 2
+    fi
+fi
 RECIPES="$HERE/recipes/train/$CHAIN"
 [[ -d "$RECIPES" ]] || {
     echo "chain.sh: no recipe set $RECIPES (CHAIN=chain|frame|crop_top|crop_center)" >&2
