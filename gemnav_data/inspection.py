@@ -136,30 +136,57 @@ def render_text(info: dict[str, Any]) -> str:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("manifest", help="manifest .parquet file")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.add_argument("--plot", metavar="PNG", help="write a figure: goal distances, waypoints, cards")
-    p.add_argument("--frames", help="frame store FRAMES/<corpus> (images on the sample cards)")
+    p.add_argument("--plot", metavar="PNG", help="write a figure: overview panels and sample cards")
+    p.add_argument("--frames", help="frame store for the card images: FRAMES/<corpus> or FRAMES "
+                   "(needed with --plot)")
     p.add_argument("--cards", type=int, default=5, help="number of sample cards in --plot")
     p.add_argument("--seed", type=int, default=0, help="which rows the cards show")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --plot file")
 
 
+def _plot_inputs(args: argparse.Namespace) -> tuple[Path, Path]:
+    """The PNG path and the corpus folder, checked before any work (like validate)."""
+    from gemnav_data.framestore import find_store, open_store
+    from gemnav_data.manifest import read_meta
+
+    out = Path(args.plot)
+    if out.exists() and not args.overwrite:
+        raise GemNavDataError(f"{out}: already exists; pass --overwrite to replace it")
+    if not out.parent.is_dir():
+        raise GemNavDataError(f"{out.parent}: folder for --plot does not exist; create it first")
+    if out.suffix.lower() != ".png":
+        raise GemNavDataError(f"{out}: --plot writes a PNG; name it *.png")
+    if not args.frames:
+        raise GemNavDataError(
+            "--plot draws each card's images: give --frames, the frame store the manifest was "
+            "built from (FRAMES/<corpus> or FRAMES)"
+        )
+    corpus = str(read_meta(args.manifest).get("frame_store", {}).get("corpus", ""))
+    store = open_store(find_store(args.frames, corpus))  # a clear error if it is not one
+    return out, store.root
+
+
 def run(args: argparse.Namespace) -> int:
+    plot = _plot_inputs(args) if args.plot else None
     info = summarize(args.manifest)
+    if plot is not None:
+        out, frames = plot
+        from gemnav_data.manifest import read_meta
+        from gemnav_data.plots import manifest_figure  # matplotlib only when plotting
+
+        df, _ = read_manifest(args.manifest)
+        fig = manifest_figure(df, frames=frames, n_cards=args.cards, seed=args.seed,
+                              title=Path(args.manifest).name,
+                              counts=read_meta(args.manifest).get("counts", {}))
+        write_atomic(out, lambda tmp: fig.savefig(tmp, format="png"))
+        w, h = (round(v) for v in fig.get_size_inches() * fig.dpi)
+        print(f"wrote {out} ({w}x{h} px, {args.cards} cards, images from {frames})",
+              file=sys.stderr if args.json else sys.stdout, flush=True)
+        if not args.json:
+            print()
     if args.json:
         json.dump(info, sys.stdout, indent=2)
         sys.stdout.write("\n")
     else:
         print(render_text(info))
-    if args.plot:
-        out = Path(args.plot)
-        if out.exists() and not args.overwrite:
-            raise GemNavDataError(f"{out}: already exists; pass --overwrite to replace it")
-        from gemnav_data.plots import manifest_figure  # matplotlib only when plotting
-
-        df, _ = read_manifest(args.manifest)
-        fig = manifest_figure(df, frames=args.frames, n_cards=args.cards, seed=args.seed,
-                              title=Path(args.manifest).name)
-        write_atomic(out, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-        if not args.json:
-            print(f"\nwrote {out}")
     return 0

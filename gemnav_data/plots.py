@@ -1,12 +1,20 @@
 """Figures of a manifest (matplotlib, Agg): what ``gemnav-data inspect --plot`` draws.
 
+A row of overview panels (goal distance by target, body-frame waypoints coloured by index,
+goal positions, what each build stage dropped), then one card per sample row: its history
+frames (when h > 0), current view, goal view and a top-down plot of the answer. A trajectory
+card draws the eight numbered waypoints; a stop or negative card draws only its target (the
+stop token), never a trajectory that is not the answer.
+
 Body-frame plots follow the robot's view from above: x (forward) points up the page, y (left)
-points left, so a left turn curves to the left on the page.
+points left, so a left turn curves to the left on the page. Text is sized to be read at 100%
+on a laptop screen (11 pt at 100 dpi; the figure is 1400 px wide).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import cv2
 import matplotlib
@@ -17,22 +25,32 @@ import numpy as np
 import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.ticker import MaxNLocator
 
 from gemnav_data.manifest import MODALITY_NAMES, TARGETS
 
+DPI = 100
+FONT = {"font.size": 11, "axes.titlesize": 11, "axes.labelsize": 11, "xtick.labelsize": 10,
+        "ytick.labelsize": 10, "legend.fontsize": 10}
 TARGET_COLOURS = {"trajectory": "tab:blue", "goal_reached": "tab:green",
                   "goal_unreachable": "tab:red"}
-
-
-def _waypoints(row: pd.Series) -> np.ndarray | None:
-    w = row["waypoints"]
-    return None if w is None else np.asarray(w, dtype=np.float64).reshape(8, 2)
-
+WAYPOINT_CMAP = "viridis"  # sequential: waypoint 1 dark, waypoint 8 yellow
+STOP_TEXT = {"goal_reached": "<goal_reached> (stop)", "goal_unreachable": "<goal_unreachable>"}
+DROP_LABELS = {"behind": "goal behind", "redraw_exhausted": "no goal after\nredraws",
+               "rotation": "turn in place", "short_horizon": "short horizon\n(< 8 waypoints)"}
+ROBOT = {"marker": "^", "color": "black", "ms": 10, "ls": "none"}
+GOAL = {"marker": "*", "ms": 16, "ls": "none", "markeredgecolor": "black", "markeredgewidth": 0.6}
 
 # Card kinds in the order they are shown: a trajectory of each goal modality, then a stop row
 # and a cross-trajectory negative (None: any modality).
 CARD_KINDS = (("trajectory", 5), ("trajectory", 4), ("goal_reached", None),
               ("goal_unreachable", None), ("trajectory", 6))
+
+
+def _waypoints(row: pd.Series) -> np.ndarray | None:
+    w = row["waypoints"]
+    return None if w is None else np.asarray(w, dtype=np.float64).reshape(8, 2)
 
 
 def pick_cards(df: pd.DataFrame, n: int, seed: int) -> pd.DataFrame:
@@ -62,50 +80,112 @@ def _image(frames: Path | None, traj_id: str, t: int, flip: bool) -> np.ndarray 
     return img[:, ::-1] if flip else img
 
 
-def _show(ax: Axes, img: np.ndarray | None, title: str) -> None:
-    ax.set_title(title, fontsize=8)
+def _strip(images: list[np.ndarray | None]) -> np.ndarray | None:
+    """History frames side by side (oldest left), a white gap between them."""
+    have = [im for im in images if im is not None]
+    if not have:
+        return None
+    h = max(im.shape[0] for im in have)
+    gap = np.full((h, max(2, h // 20), 3), 255, np.uint8)
+    tiles: list[np.ndarray] = []
+    for im in images:
+        tile = np.full((h, have[0].shape[1], 3), 235, np.uint8) if im is None else cv2.resize(
+            im, (round(im.shape[1] * h / im.shape[0]), h))
+        tiles += [tile, gap]
+    return np.concatenate(tiles[:-1], axis=1)
+
+
+def _show(ax: Axes, img: np.ndarray | None, title: str, empty: str = "no image") -> None:
+    ax.set_title(title)
     ax.set_xticks([])
     ax.set_yticks([])
     if img is None:
-        ax.text(0.5, 0.5, "no image" if title else "", ha="center", va="center",
-                transform=ax.transAxes, fontsize=8, color="grey")
+        ax.text(0.5, 0.5, empty, ha="center", va="center", transform=ax.transAxes,
+                color="dimgrey")
         ax.set_facecolor("#f2f2f2")
     else:
         ax.imshow(img)
 
 
 def _topdown(ax: Axes, row: pd.Series) -> None:
-    """Waypoints and goal from above: forward is up, left is left (plot -y on the x axis)."""
-    wp = _waypoints(row)
+    """The row's answer from above: forward is up, left is left (-y on the page's x axis)."""
+    target = str(row["target"])
     gx, gy = (float(v) for v in row["goal_xy"])
-    ax.plot([0], [0], marker="^", color="black", ms=8, label="robot at t")
-    if wp is not None:
-        ax.plot(-wp[:, 1], wp[:, 0], "-o", color="tab:blue", ms=3, label="waypoints")
-    ax.plot([-gy], [gx], marker="*", color=TARGET_COLOURS[row["target"]], ms=12, label="goal")
+    ax.plot([0], [0], **ROBOT)
+    ax.plot([-gy], [gx], color=TARGET_COLOURS[target], **GOAL)
     pts = [np.array([[0.0, 0.0], [-gy, gx]])]
+    wp = _waypoints(row) if target == "trajectory" else None
     if wp is not None:
+        ax.plot(-wp[:, 1], wp[:, 0], "-", color="lightgrey", lw=1.5, zorder=1)
+        ax.scatter(-wp[:, 1], wp[:, 0], c=np.arange(1, 9), cmap=WAYPOINT_CMAP, vmin=1, vmax=8,
+                   s=36, zorder=2, edgecolors="black", linewidths=0.4)
+        for k in (0, 3, 7):  # numbers on the first, a middle and the last waypoint
+            ax.annotate(str(k + 1), (-wp[k, 1], wp[k, 0]), xytext=(6, 0),
+                        textcoords="offset points", va="center", fontsize=10)
         pts.append(np.c_[-wp[:, 1], wp[:, 0]])
-    span = max(1.0, float(np.abs(np.concatenate(pts)).max()) * 1.15)
+    every = np.concatenate(pts)
+    span = max(1.0, float(np.abs(every).max()) * 1.2)
     ax.set_xlim(-span, span)
-    ax.set_ylim(-0.3 * span, span * 1.1)
+    ax.set_ylim(min(-0.3 * span, float(every[:, 1].min()) - 0.15 * span), span * 1.1)
     ax.set_aspect("equal")
+    ax.xaxis.set_major_locator(MaxNLocator(5))
     ax.grid(alpha=0.3)
-    ax.set_xlabel("-y (m, right +)", fontsize=7)
-    ax.set_ylabel("x forward (m)", fontsize=7)
-    ax.tick_params(labelsize=7)
-    ax.set_title(f"{row['target']}  d={row['goal_dist_m']:.1f} m", fontsize=8)
+    ax.set_xlabel("-y: right of the robot (m)")
+    ax.set_ylabel("x: forward (m)")
+    answer = "8 waypoints" if target == "trajectory" else STOP_TEXT[target]
+    ax.set_title(f"answer: {answer}\ngoal {row['goal_dist_m']:.1f} m away",
+                 color="black" if target == "trajectory" else TARGET_COLOURS[target])
 
 
-def manifest_figure(df: pd.DataFrame, frames: str | Path | None = None, n_cards: int = 4,
-                    seed: int = 0, title: str = "") -> Figure:
-    frames_path = Path(frames) if frames else None
+def _legend_handles() -> list[Line2D]:
+    return [Line2D([], [], label="robot at t (facing up)", **ROBOT),
+            Line2D([], [], color="grey", label="goal position (colour: target)", **GOAL),
+            Line2D([], [], marker="o", ls="-", color="lightgrey", markerfacecolor="tab:olive",
+                   markeredgecolor="black", ms=7, label="waypoints 1-8 (trajectory rows)")]
+
+
+def _drops(ax: Axes, counts: dict[str, Any]) -> None:
+    """What each build stage removed, beside what it kept and added."""
+    items = {DROP_LABELS.get(k.removeprefix("dropped_"), k.removeprefix("dropped_")): int(v)
+             for k, v in counts.items() if k.startswith("dropped_") and isinstance(v, int)}
+    if not items:
+        ax.text(0.5, 0.5, "no drop counts in the metadata", ha="center", va="center",
+                transform=ax.transAxes)
+        ax.set_axis_off()
+        return
+    names = list(items)
+    values = [items[n] for n in names]
+    y = np.arange(len(names))
+    ax.barh(y, values, color="tab:grey")
+    ax.set_yticks(y, names)
+    ax.invert_yaxis()
+    for yi, v in zip(y, values, strict=True):
+        ax.text(v, yi, f" {v}", va="center", fontsize=10)
+    ax.set_xlim(0, max(values) * 1.35 + 1)
+    ax.set_xlabel("candidate rows dropped")
+    kept = counts.get("candidates", "?")
+    ax.set_title(f"dropped, of {kept} candidates")
+
+
+def manifest_figure(df: pd.DataFrame, frames: str | Path | None = None, n_cards: int = 5,
+                    seed: int = 0, title: str = "",
+                    counts: dict[str, Any] | None = None) -> Figure:
+    with plt.rc_context(FONT):
+        return _figure(df, Path(frames) if frames else None, n_cards, seed, title, counts or {})
+
+
+def _figure(df: pd.DataFrame, frames: Path | None, n_cards: int, seed: int, title: str,
+            counts: dict[str, Any]) -> Figure:
     cards = pick_cards(df, n_cards, seed)
-    fig = plt.figure(figsize=(12, 3.6 * (1 + len(cards))))
-    grid = fig.add_gridspec(1 + len(cards), 3, hspace=0.45, wspace=0.25)
-    fig.suptitle(f"{title}  ({len(df)} rows)", fontsize=12, y=0.995)
-    fig.subplots_adjust(top=0.96, bottom=0.03)
+    h = max((len(x) for x in df["history"]), default=0) if "history" in df else 0
+    ncols = 4 if h else 3
+    fig = plt.figure(figsize=(14, 4.9 + 3.5 * len(cards)), dpi=DPI)
+    inch = 1 / fig.get_figheight()
+    top = fig.add_gridspec(1, 4, left=0.05, right=0.97, top=1 - 1.0 * inch,
+                           bottom=1 - 3.4 * inch, wspace=0.5, width_ratios=[1, 1.1, 1, 1.1])
+    fig.suptitle(f"{title}  ({len(df)} rows, history h={h})", fontsize=14, y=1 - 0.2 * inch)
 
-    ax = fig.add_subplot(grid[0, 0])
+    ax = fig.add_subplot(top[0, 0])
     bins = np.linspace(0.0, max(1.0, float(df["goal_dist_m"].max())), 40)
     for target in TARGETS:
         d = df.loc[df["target"] == target, "goal_dist_m"].to_numpy()
@@ -114,53 +194,74 @@ def manifest_figure(df: pd.DataFrame, frames: str | Path | None = None, n_cards:
                     label=f"{target} ({d.size})")
     ax.set_xlabel("goal distance (m)")
     ax.set_ylabel("rows")
-    ax.legend(fontsize=7)
-    ax.set_title("goal distance by target", fontsize=9)
+    ax.legend(fontsize=9)
+    ax.set_title("goal distance by target")
 
-    ax = fig.add_subplot(grid[0, 1])
+    ax = fig.add_subplot(top[0, 1])
     traj = df[(df["target"] == "trajectory") & df["waypoints"].notna()]
-    sample = traj.sample(n=min(len(traj), 3000), random_state=seed) if len(traj) else traj
+    sample = traj.sample(n=min(len(traj), 2000), random_state=seed) if len(traj) else traj
     if len(sample):
         wp = np.stack(list(sample["waypoints"])).reshape(-1, 8, 2)
-        for k, colour in zip((0, 3, 7), ("tab:cyan", "tab:blue", "navy"), strict=True):
-            ax.scatter(-wp[:, k, 1], wp[:, k, 0], s=2, alpha=0.3, color=colour,
-                       label=f"waypoint {k + 1}")
-    ax.plot([0], [0], marker="^", color="black", ms=8)
+        k = np.broadcast_to(np.arange(1, 9), wp.shape[:2])
+        sc = ax.scatter(-wp[..., 1].ravel(), wp[..., 0].ravel(), c=k.ravel(), s=3, alpha=0.5,
+                        cmap=WAYPOINT_CMAP, vmin=1, vmax=8)
+        bar = fig.colorbar(sc, ax=ax, ticks=[1, 4, 8], fraction=0.05, pad=0.02)
+        bar.set_label("waypoint index")
+        bar.solids.set_alpha(1.0)  # type: ignore[union-attr]
+    ax.plot([0], [0], **ROBOT)
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
-    ax.set_xlabel("-y (m, right +)")
-    ax.set_ylabel("x forward (m)")
-    ax.legend(fontsize=7, markerscale=4)
-    ax.set_title("body-frame waypoints (trajectory rows)", fontsize=9)
+    ax.set_xlabel("-y: right (m)")
+    ax.set_ylabel("x: forward (m)")
+    ax.set_title("waypoints, trajectory rows")
 
-    ax = fig.add_subplot(grid[0, 2])
+    ax = fig.add_subplot(top[0, 2])
     goals = df.sample(n=min(len(df), 3000), random_state=seed)
     gxy = np.stack(list(goals["goal_xy"]))
     for target in TARGETS:
         m = goals["target"].to_numpy() == target
         if m.any():
-            ax.scatter(-gxy[m, 1], gxy[m, 0], s=2, alpha=0.4, color=TARGET_COLOURS[target],
+            ax.scatter(-gxy[m, 1], gxy[m, 0], s=3, alpha=0.4, color=TARGET_COLOURS[target],
                        label=target)
-    ax.plot([0], [0], marker="^", color="black", ms=8)
+    ax.plot([0], [0], **ROBOT)
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
-    ax.set_xlabel("-y (m, right +)")
-    ax.set_ylabel("x forward (m)")
-    ax.legend(fontsize=7, markerscale=4)
-    ax.set_title("goal positions, body frame", fontsize=9)
+    ax.set_xlabel("-y: right (m)")
+    ax.set_ylabel("x: forward (m)")
+    ax.legend(fontsize=9, markerscale=4)
+    ax.set_title("goal positions, body frame")
 
-    for i, (_, row) in enumerate(cards.iterrows(), start=1):
+    _drops(fig.add_subplot(top[0, 3]), counts)
+
+    if not len(cards):
+        return fig
+    body = fig.add_gridspec(len(cards), ncols, left=0.03, right=0.98, top=1 - 5.0 * inch,
+                            bottom=0.5 * inch, hspace=0.55, wspace=0.32,
+                            width_ratios=[1.6, 1, 1, 1.1] if h else [1, 1, 1.1])
+    for i, (_, row) in enumerate(cards.iterrows()):
         flip = bool(row["flip"])
-        tag = (f"#{row['sample_id']} {row['split']} {MODALITY_NAMES[int(row['modality'])]}"
-               f"{' flipped' if flip else ''}")
-        _show(fig.add_subplot(grid[i, 0]),
-              _image(frames_path, row["traj_id"], row["t"], flip),
-              f"current: {row['traj_id']} t={row['t']}\n{tag}")
-        has_goal_image = int(row["modality"]) in (5, 6)
-        goal_img = (_image(frames_path, row["goal_traj_id"], row["goal_t"], flip)
+        modality = int(row["modality"])
+        tag = (f"#{row['sample_id']} {row['split']}, goal {MODALITY_NAMES[modality]}"
+               f"{', flipped' if flip else ''}")
+        col = 0
+        if h:
+            hist = [int(k) for k in row["history"]]
+            strip = _strip([_image(frames, row["traj_id"], k, flip) for k in hist])
+            _show(fig.add_subplot(body[i, 0]), strip,
+                  f"history t={', '.join(map(str, hist))} (oldest left)")
+            col = 1
+        _show(fig.add_subplot(body[i, col]), _image(frames, row["traj_id"], row["t"], flip),
+              f"current {row['traj_id']} t={row['t']}\n{tag}")
+        has_goal_image = modality in (5, 6)
+        goal_img = (_image(frames, row["goal_traj_id"], row["goal_t"], flip)
                     if has_goal_image else None)
-        goal_title = (f"goal view: {row['goal_traj_id']} t={row['goal_t']}" if has_goal_image
-                      else "no goal image (pose goal)")
-        _show(fig.add_subplot(grid[i, 1]), goal_img, goal_title)
-        _topdown(fig.add_subplot(grid[i, 2]), row)
+        goal_title = (f"goal view {row['goal_traj_id']} t={row['goal_t']}" if has_goal_image
+                      else "goal view: none (pose goal)")
+        _show(fig.add_subplot(body[i, col + 1]), goal_img, goal_title,
+              empty="no goal image:\nthe goal is a coordinate" if not has_goal_image
+              else "no image")
+        _topdown(fig.add_subplot(body[i, col + 2]), row)
+    fig.legend(handles=_legend_handles(), loc="center", ncol=3, frameon=False,
+               bbox_to_anchor=(0.5, 1 - 4.2 * inch), fontsize=11,
+               title="top-down plots (right column)")
     return fig
