@@ -39,8 +39,9 @@ WAYPOINT_CMAP = "viridis"  # sequential: waypoint 1 dark, waypoint 8 yellow
 STOP_TEXT = {"goal_reached": "<goal_reached> (stop)", "goal_unreachable": "<goal_unreachable>"}
 DROP_LABELS = {"behind": "goal behind", "redraw_exhausted": "no goal after\nredraws",
                "rotation": "turn in place", "short_horizon": "short horizon\n(< 8 waypoints)"}
-ROBOT = {"marker": "^", "color": "black", "ms": 10, "ls": "none"}
-GOAL = {"marker": "*", "ms": 16, "ls": "none", "markeredgecolor": "black", "markeredgewidth": 0.6}
+ROBOT: dict[str, Any] = {"marker": "^", "color": "black", "ms": 10, "ls": "none"}
+GOAL: dict[str, Any] = {"marker": "*", "ms": 16, "ls": "none", "markeredgecolor": "black",
+                        "markeredgewidth": 0.6}
 
 # Card kinds in the order they are shown: a trajectory of each goal modality, then a stop row
 # and a cross-trajectory negative (None: any modality).
