@@ -31,8 +31,8 @@ from matplotlib.ticker import MaxNLocator
 from gemnav_data.manifest import MODALITY_NAMES, TARGETS
 
 DPI = 100
-FONT = {"font.size": 11, "axes.titlesize": 11, "axes.labelsize": 11, "xtick.labelsize": 10,
-        "ytick.labelsize": 10, "legend.fontsize": 10}
+FONT: dict[str, Any] = {"font.size": 11, "axes.titlesize": 11, "axes.labelsize": 11,
+                        "xtick.labelsize": 10, "ytick.labelsize": 10, "legend.fontsize": 10}
 TARGET_COLOURS = {"trajectory": "tab:blue", "goal_reached": "tab:green",
                   "goal_unreachable": "tab:red"}
 WAYPOINT_CMAP = "viridis"  # sequential: waypoint 1 dark, waypoint 8 yellow
@@ -160,7 +160,7 @@ def _drops(ax: Axes, counts: dict[str, Any]) -> None:
     ax.barh(y, values, color="tab:grey")
     ax.set_yticks(y, names)
     ax.invert_yaxis()
-    for yi, v in zip(y, values, strict=True):
+    for yi, v in enumerate(values):
         ax.text(v, yi, f" {v}", va="center", fontsize=10)
     ax.set_xlim(0, max(values) * 1.35 + 1)
     ax.set_xlabel("candidate rows dropped")
@@ -171,7 +171,7 @@ def _drops(ax: Axes, counts: dict[str, Any]) -> None:
 def manifest_figure(df: pd.DataFrame, frames: str | Path | None = None, n_cards: int = 5,
                     seed: int = 0, title: str = "",
                     counts: dict[str, Any] | None = None) -> Figure:
-    with plt.rc_context(FONT):
+    with plt.rc_context(FONT):  # type: ignore[arg-type]  # the stubs list rc keys as literals
         return _figure(df, Path(frames) if frames else None, n_cards, seed, title, counts or {})
 
 
