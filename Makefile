@@ -111,6 +111,11 @@ chain: manifests
 	test -d $(MODEL) || $(BIN)/gemnav-model make-tiny $(MODEL)
 	TRAIN="$${TRAIN:-$(BIN)/gemnav-train}" bash scripts/chain.sh $(MODEL) $(H) $(STEPS) $(SCAND_FRAMES) $(MANIFESTS) $(RUNS)
 
+# --- every README command marked runnable, in a scratch copy, on the embedded default ------
+.PHONY: readme-check
+readme-check: manifests
+	GEMNAV_README=1 $(BIN)/pytest -q -s tests/test_readme.py
+
 # --- latency benchmark on the tiny model (BENCH_ARGS="--model DIR --adapter RUN" for a real one)
 BENCH_ARGS ?= --tiny --runs 10 --warmup 2
 bench: | $(STAMP)

@@ -334,7 +334,7 @@ def build(store: FrameStore, cfg: BuildConfig) -> tuple[pa.Table, dict[str, Any]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--frames", required=True, help="frame store folder FRAMES/<corpus>")
+    p.add_argument("--frames", required=True, help="frame store: FRAMES/<corpus> or FRAMES")
     p.add_argument("--out", required=True, help="manifest file to write (.parquet)")
     p.add_argument("--recipe", help="manifest recipe TOML (recipes/manifests/*.toml)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
@@ -349,7 +349,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     flag("--history", type=int, help="past frames per row (h)")
     flag("--history-stride", type=int, help="frames between past frames (delta)")
     flag("--mix", help="modality weights P,EP,E for pose, ego+pose, ego (e.g. 1,1,1)")
-    flag("--seed", type=int)
+    flag("--seed", type=int, help="seed of every random draw (splits, goals, modalities)")
     flag("--val-frac", type=float, help="share of source groups held out for val")
     flag("--val-only", action=argparse.BooleanOptionalAction, help="everything in val")
     flag("--flip", action=argparse.BooleanOptionalAction, help="add mirrored twins")
@@ -360,6 +360,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     flag("--behind-x", dest="behind_x_m", type=float, help="drop goals with body x below (m)")
     flag("--rotation-max-deg", type=float, help="drop stop rows turning more than (deg)")
     flag("--eval-size", type=int, help="rows in the val eval subset")
+    _help_defaults(p)
+
+
+def _help_defaults(p: argparse.ArgumentParser) -> None:
+    """End each config flag's help with BuildConfig's default (flags default to None, so that
+    a flag not given leaves the recipe's value)."""
+    defaults = asdict(BuildConfig())
+    special = {"sigma_frames": "the profile's", "val_only": "the profile's"}
+    for action in p._actions:
+        if action.dest in defaults and "default" not in (action.help or ""):
+            value = defaults[action.dest]
+            shown = special.get(action.dest) or (
+                ",".join(map(str, value)) if isinstance(value, tuple) else value)
+            action.help = f"{action.help} (default: {shown}, or the recipe's value)"
 
 
 def config_from_args(args: argparse.Namespace) -> BuildConfig:

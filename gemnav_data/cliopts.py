@@ -47,15 +47,23 @@ def add_version(parser: argparse.ArgumentParser, prog: str | None = None) -> Non
     )
 
 
+def plain(text: str) -> str:
+    """Help text without reStructuredText literals (the docstrings' ``name`` is name)."""
+    return re.sub(r"``([^`]+)``", r"\1", text)
+
+
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """Descriptions kept as written; every option's help ends with its default.
 
-    A help text that already names its default (``default ...``) is left alone; flags
-    (``store_true``) and required options have none to show.
+    A help text that already names its default ("default ...") is left alone; flags
+    (store_true) and required options have none to show. reST literals are shown plain.
     """
 
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        return super()._fill_text(plain(text), width, indent)
+
     def _get_help_string(self, action: argparse.Action) -> str:
-        text = action.help or ""
+        text = plain(action.help or "")
         if (
             action.option_strings
             and not action.required
