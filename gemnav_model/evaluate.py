@@ -38,8 +38,8 @@ import pyarrow.parquet as pq
 
 from gemnav_data.cliopts import HelpFormatter, add_dtype_device, add_version
 from gemnav_data.errors import GemNavDataError
-from gemnav_data.framestore import write_atomic
-from gemnav_data.manifest import MODALITY_NAMES, N_WAYPOINTS
+from gemnav_data.framestore import find_store, open_store, write_atomic
+from gemnav_data.manifest import MODALITY_NAMES, N_WAYPOINTS, read_meta
 from gemnav_data.progress import Progress
 from gemnav_model.dataset import ManifestDataset
 from gemnav_model.errors import GemNavModelError
@@ -331,6 +331,12 @@ def run(args: argparse.Namespace) -> int:
     problems = _validate(args)
     if problems:
         raise GemNavModelError("; ".join(problems))
+    for manifest, frames in ((args.manifest, args.frames), (args.manifest_ood, args.frames_ood)):
+        if manifest is not None:  # the inputs before the model: a wrong path costs no load
+            corpus = read_meta(manifest).get("frame_store", {}).get("corpus") or str(
+                pq.read_table(manifest, columns=["corpus"]).column(0)[0]
+            )
+            open_store(find_store(frames, corpus))
     compile_flag = {"auto": None, "on": True, "off": False}[args.compile]
     policy = Policy.load(
         args.model,

@@ -48,3 +48,15 @@ def test_optimised_step_warns_about_nothing(tiny_policy: Any,
         pol.step(frame, goal_image=frame, goal_xy=(2.0, 0.5))
     said = [str(w.message) for w in caught] + [r.getMessage() for r in caplog.records]
     assert not [s for s in said if "past_key_values" in s or "deprecated" in s.lower()], said
+
+
+def test_eval_checks_frames_before_the_model(data_dir: Path, tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    """A wrong --frames is reported before any model is loaded (here there is none to load)."""
+    from gemnav_model.evaluate import main
+
+    manifest = data_dir / "manifests" / "m_h0.parquet"
+    rc = main(["--model", str(tmp_path / "no-model"), "--manifest", str(manifest),
+               "--frames", str(tmp_path / "frames" / "scand"), "--out", str(tmp_path / "ev")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "neither" in err and "no-model" not in err, err
