@@ -336,7 +336,7 @@ def build(store: FrameStore, cfg: BuildConfig) -> tuple[pa.Table, dict[str, Any]
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", required=True, help="frame store: FRAMES/<corpus> or FRAMES")
     p.add_argument("--out", required=True, help="manifest file to write (.parquet)")
-    p.add_argument("--recipe", help="manifest recipe TOML (recipes/manifests/*.toml)")
+    p.add_argument("--recipe", help="recipe TOML, recipes/manifests/*.toml (default: none)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     flag = p.add_argument

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import sys
 from importlib import metadata
 
 DTYPES = ("auto", "float32", "bfloat16")
@@ -38,13 +39,21 @@ def version_text(prog: str) -> str:
     return f"{prog} {package_version()} (manifest schema v{SCHEMA_VERSION}{reads})"
 
 
+class _Version(argparse.Action):
+    """``--version``, its text computed only when asked for (``--help`` stays light)."""
+
+    def __init__(self, option_strings: list[str], dest: str, prog: str = "", **kw: object) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS,
+                         help="print the package and manifest schema versions, then exit")
+        self.prog = prog
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: object) -> None:
+        parser._print_message(version_text(self.prog or parser.prog) + "\n", sys.stdout)
+        parser.exit()
+
+
 def add_version(parser: argparse.ArgumentParser, prog: str | None = None) -> None:
-    parser.add_argument(
-        "--version",
-        action="version",
-        version=version_text(prog or parser.prog),
-        help="print the package and manifest schema versions, then exit",
-    )
+    parser.add_argument("--version", action=_Version, prog=prog or "")
 
 
 def plain(text: str) -> str:
@@ -71,7 +80,7 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
             and action.default is not False
             and action.default != argparse.SUPPRESS
             and "default" not in text
-            and not isinstance(action, argparse._VersionAction | argparse._HelpAction)
+            and not isinstance(action, _Version | argparse._HelpAction)
         ):
             shown = action.default
             if isinstance(shown, list | tuple):

@@ -121,8 +121,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--profile", help="corpus profile name or .toml path (default: the corpus name)"
     )
-    parser.add_argument("--image-topic", help="image topic, overriding the profile's candidates")
-    parser.add_argument("--pose-topic", help="pose topic, overriding the profile's candidates")
+    parser.add_argument(
+        "--image-topic", help="image topic (default: the profile's first candidate present)"
+    )
+    parser.add_argument(
+        "--pose-topic", help="pose topic (default: the profile's first candidate present)"
+    )
     parser.add_argument(
         "--workers",
         type=int,

@@ -136,9 +136,10 @@ def render_text(info: dict[str, Any]) -> str:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("manifest", help="manifest .parquet file")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.add_argument("--plot", metavar="PNG", help="write a figure: overview panels and sample cards")
+    p.add_argument("--plot", metavar="PNG",
+                   help="write a PNG: overview panels, sample cards (default: none)")
     p.add_argument("--frames", help="frame store for the card images: FRAMES/<corpus> or FRAMES "
-                   "(needed with --plot)")
+                   "(default: none; needed by --plot)")
     p.add_argument("--cards", type=int, default=5, help="number of sample cards in --plot")
     p.add_argument("--seed", type=int, default=0, help="which rows the cards show")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --plot file")

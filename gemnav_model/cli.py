@@ -38,7 +38,9 @@ def _train_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter,
     )
     add_version(p)
-    p.add_argument("--recipe", help="training recipe TOML (keys: the flags below, with _)")
+    p.add_argument(
+        "--recipe", help="training recipe TOML, keys: the flags below with _ (default: none)"
+    )
     p.add_argument(
         "--resume", action="store_true", help="continue the run in --out from its last checkpoint"
     )

@@ -250,7 +250,7 @@ def plot_cards(res: SetResult, path: Path, decode: str) -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--adapter", type=Path, help="RUN_DIR of gemnav-train (peft adapter + gemnav.json)"
+        "--adapter", type=Path, help="RUN_DIR of gemnav-train (default: none: the untrained base)"
     )
     p.add_argument(
         "--model",
@@ -265,9 +265,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--frames", type=Path, required=True, help="its frame store: FRAMES/<corpus> or FRAMES"
     )
     p.add_argument(
-        "--manifest-ood", type=Path, help="out-of-distribution manifest (e.g. TokenWalker)"
+        "--manifest-ood",
+        type=Path,
+        help="out-of-distribution manifest, e.g. TokenWalker (default: none)",
     )
-    p.add_argument("--frames-ood", type=Path, help="its frame store: FRAMES/<corpus> or FRAMES")
+    p.add_argument(
+        "--frames-ood", type=Path, help="its frame store: FRAMES/<corpus> or FRAMES (default: none)"
+    )
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument(
         "--split", help="evaluate every row of this split (default: the eval_subset rows)"
