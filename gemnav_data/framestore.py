@@ -104,7 +104,7 @@ def find_store(frames: str | Path, corpus: str) -> Path:
     if frames.is_dir() and frames.name == corpus:
         return frames  # open_store says what it lacks
     raise GemNavDataError(
-        f"{frames}: no frame store of corpus {corpus!r} here: neither {frames / INDEX_FILE} "
+        f"{frames}: frame store not found for corpus {corpus!r}: neither {frames / INDEX_FILE} "
         f"nor {frames / corpus / INDEX_FILE} exists; pass the folder that `gemnav-data extract "
         f"--out FRAMES` wrote (FRAMES or FRAMES/{corpus}; `make manifests` writes "
         "data/synth/frames for the synthetic corpus)"
