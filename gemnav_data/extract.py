@@ -24,9 +24,9 @@ import io
 import json
 import os
 import re
-import sys
+import textwrap
 from array import array
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -43,6 +43,7 @@ from gemnav_data.geometry import quat_normalize, quat_to_rpy
 from gemnav_data.jpeg import MAX_IMAGE_BYTES, JpegError, encode_raw, jpeg_info
 from gemnav_data.paths import refuse_inputs_inside_output, refuse_output_over_inputs
 from gemnav_data.profiles import CorpusProfile, load_profile
+from gemnav_data.progress import BagProgress
 from gemnav_data.sync import choose_stamps_pair, decimate, interpolate, sort_dedupe
 from gemnav_data.trajectory import SegmentConfig, path_length_m, segment
 
@@ -110,6 +111,7 @@ class BagJob:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = "The report table it prints: " + TABLE_LEGEND
     parser.add_argument(
         "paths",
         nargs="+",
@@ -125,8 +127,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--profile", help="corpus profile name or .toml path (default: the corpus name)"
     )
-    parser.add_argument("--image-topic", help="image topic, overriding the profile's candidates")
-    parser.add_argument("--pose-topic", help="pose topic, overriding the profile's candidates")
+    parser.add_argument(
+        "--image-topic", help="image topic (default: the profile's first candidate present)"
+    )
+    parser.add_argument(
+        "--pose-topic", help="pose topic (default: the profile's first candidate present)"
+    )
     parser.add_argument(
         "--workers",
         type=int,
@@ -185,30 +191,38 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_jobs(jobs: list[BagJob], workers: int) -> list[dict[str, Any]]:
-    """Every job's report row, in job order, over up to ``workers`` processes.
+    """Every job's report row, in job order, over up to ``workers`` processes; progress as
+    each recording finishes (``progress.BagProgress``).
 
     On Ctrl-C the workers exit quietly (``quiet_worker``), queued bags are cancelled and the
     KeyboardInterrupt reaches the command (exit status 130); what was being written stays in
     temporary folders that the next run removes.
     """
     workers = min(workers, len(jobs))
-    if workers <= 1:
-        return [process_bag(j, slot=0) for j in jobs]
-    try:
-        pool = ProcessPoolExecutor(max_workers=workers, initializer=quiet_worker)
-    except OSError as exc:  # its semaphores live in /dev/shm: a full disk or ulimit -f stops it
-        raise GemNavDataError(
-            f"cannot start {workers} worker processes ({exc.strerror or exc}); free disk space "
-            "or raise the file size limit (ulimit -f), or pass --workers 1",
-            exit_status=EXIT_RUNTIME,
-        ) from exc
-    try:
-        futures = [pool.submit(process_bag, j, i % workers) for i, j in enumerate(jobs)]
-        rows = [f.result() for f in futures]
-    except BaseException:
-        pool.shutdown(wait=True, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
+    rows: list[dict[str, Any]] = [{} for _ in jobs]
+    sizes = [_size(j.path) for j in jobs]
+    with BagProgress(sizes) as progress:
+        if workers <= 1:
+            for i, j in enumerate(jobs):
+                rows[i] = progress.done(process_bag(j, slot=0), sizes[i])
+            return rows
+        try:
+            pool = ProcessPoolExecutor(max_workers=workers, initializer=quiet_worker)
+        except OSError as exc:  # its semaphores live in /dev/shm: a full disk or ulimit -f stops it
+            raise GemNavDataError(
+                f"cannot start {workers} worker processes ({exc.strerror or exc}); free disk "
+                "space or raise the file size limit (ulimit -f), or pass --workers 1",
+                exit_status=EXIT_RUNTIME,
+            ) from exc
+        try:
+            futures = {pool.submit(process_bag, j, i % workers): i for i, j in enumerate(jobs)}
+            for f in as_completed(futures):
+                i = futures[f]
+                rows[i] = progress.done(f.result(), sizes[i])
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
     return rows
 
 
@@ -436,13 +450,9 @@ class _Pass:
         self.first_problem = self.first_bad_message = ""
 
 
-def _read(rec: Recording, spool: Path, bar: Any, max_side_px: int) -> _Pass:
+def _read(rec: Recording, spool: Path, max_side_px: int) -> _Pass:
     st = _Pass()
-    n = 0
     for msg in rec.iter_messages():
-        n += 1
-        if n % 256 == 0:
-            bar.update(256)
         if isinstance(msg, BadMsg):
             kind = "image" if msg.is_image else "pose"
             st.n_bad_images += msg.is_image
@@ -478,7 +488,6 @@ def _read(rec: Recording, spool: Path, bar: Any, max_side_px: int) -> _Pass:
         st.img_w.append(info.width)
         st.img_h.append(info.height)
         st.img_file.append(k)
-    bar.update(n % 256)
     return st
 
 
@@ -497,22 +506,11 @@ def _spool_write(path: str, data: Any) -> None:
 
 
 def _extract(job: BagJob, rec: Recording, slot: int) -> dict[str, Any]:
-    from tqdm import tqdm
-
     prof, sel = job.profile, rec.selection
     spool = job.corpus_dir / f"{SPOOL_PREFIX}{job.group}-{os.getpid()}"
     spool.mkdir()
-    total = rec.n_selected()
-    with tqdm(
-        total=total if total >= 0 else None,
-        desc=job.group[:30],
-        unit="msg",
-        position=slot,
-        leave=False,
-        disable=None,
-        file=sys.stderr,
-    ) as bar:
-        st = _read(rec, spool, bar, prof.max_image_side_px)
+    # progress: one line per recording as it finishes (run_jobs)
+    st = _read(rec, spool, prof.max_image_side_px)
     # Either stream without header stamps: receive time for both (never a mix of clocks).
     img_t, pose_t, stamp_source, img_fb, pose_fb = choose_stamps_pair(
         np.frombuffer(st.img_stamp, np.int64), np.frombuffer(st.img_recv, np.int64),
@@ -691,6 +689,16 @@ def _write_bytes_if_changed(data: bytes, path: Path) -> None:
     fs.write_atomic(path, lambda tmp: tmp.write_bytes(data))
 
 
+# What the report table's columns mean: printed under the table and in ``--help``.
+TABLE_LEGEND = (
+    "columns: stamps = time source (header, or receive when header stamps are zero); "
+    "kept = frames written; frames dropped: dup = duplicate stamp, badjpg = corrupt JPEG, "
+    "nopose = no pose within sync_max_gap_s, decim = thinned to the profile's rate_hz, "
+    "nan = non-finite pose, short = in a segment below min_frames; "
+    "segs = trajectories written"
+)
+
+
 def format_report(rows: list[dict[str, Any]]) -> str:
     """The report as a fixed-width table, one line per recording, reasons below."""
     short = {
@@ -723,6 +731,7 @@ def format_report(rows: list[dict[str, Any]]) -> str:
     fmt = "  ".join(f"{{:<{w}}}" for w in widths)
     out = [fmt.format(*head), fmt.format(*("-" * w for w in widths))]
     out += [fmt.format(*ln) for ln in lines]
+    out += textwrap.wrap(TABLE_LEGEND, 100)
     notes = [f"  {r['group']}: {r['reason']}" for r in rows if r.get("reason")]
     notes += [
         f"  {r['group']}: undecodable messages dropped (first: {r['first_bad_message']})"

@@ -39,11 +39,12 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
-import torch
 
+from gemnav_data.cliopts import HelpFormatter, add_dtype_device, add_version
 from gemnav_data.errors import GemNavDataError
-from gemnav_data.framestore import write_atomic
-from gemnav_data.manifest import MODALITY_NAMES, N_WAYPOINTS
+from gemnav_data.framestore import find_store, open_store, write_atomic
+from gemnav_data.manifest import MODALITY_NAMES, N_WAYPOINTS, read_meta
+from gemnav_data.progress import Progress
 from gemnav_model.dataset import ManifestDataset, check_manifest
 from gemnav_model.errors import GemNavModelError
 from gemnav_model.generation import DECODE_MODES, Prediction
@@ -181,12 +182,11 @@ def run_set(
                 file=sys.stderr,
             )
         ds.use_history_window(history)
-    from tqdm import tqdm
-
-    preds = [
-        policy.predict(ds.prompt_inputs(int(i)))
-        for i in tqdm(rows, desc=f"gemnav-eval {es.name}", disable=not progress, file=sys.stderr)
-    ]
+    preds = []
+    with Progress(len(rows), f"gemnav-eval {es.name}", "row", quiet=not progress) as bar:
+        for i in rows:
+            preds.append(policy.predict(ds.prompt_inputs(int(i))))
+            bar.update(1)
     return SetResult(es.name, ds, rows, preds, what)
 
 
@@ -296,7 +296,7 @@ def plot_cards(res: SetResult, path: Path, decode: str) -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--adapter", type=Path, help="RUN_DIR of gemnav-train (peft adapter + gemnav.json)"
+        "--adapter", type=Path, help="RUN_DIR of gemnav-train (default: none: the untrained base)"
     )
     p.add_argument(
         "--model",
@@ -308,29 +308,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--manifest", type=Path, required=True, help="in-distribution manifest (e.g. SCAND)"
     )
     p.add_argument(
-        "--frames",
-        type=Path,
-        required=True,
-        help="its frame store (corpus folder or the one above)",
+        "--frames", type=Path, required=True, help="its frame store: FRAMES/<corpus> or FRAMES"
     )
     p.add_argument(
-        "--manifest-ood", type=Path, help="out-of-distribution manifest (e.g. TokenWalker)"
+        "--manifest-ood",
+        type=Path,
+        help="out-of-distribution manifest, e.g. TokenWalker (default: none)",
     )
-    p.add_argument("--frames-ood", type=Path, help="its frame store")
+    p.add_argument(
+        "--frames-ood", type=Path, help="its frame store: FRAMES/<corpus> or FRAMES (default: none)"
+    )
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--split", help="evaluate every row of this split instead of the eval_subset")
+    p.add_argument(
+        "--split", help="evaluate every row of this split (default: the eval_subset rows)"
+    )
     p.add_argument(
         "--limit",
         type=int,
         help="evaluate a seeded sample of N of the selected rows, balanced across goal "
-        "modalities and robots",
+        "modalities and robots (default: all)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the --limit sample")
     p.add_argument("--history", type=int, help="history window override (default: the adapter's h)")
-    p.add_argument("--decode", choices=(*DECODE_MODES, "both"), default="both")
+    p.add_argument(
+        "--decode",
+        choices=(*DECODE_MODES, "both"),
+        default="both",
+        help="waypoint decoding: continuous (soft), snapped (bin centres) or both",
+    )
     p.add_argument("--plot", action="store_true", help="write predictions_<set>.png sample cards")
-    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    p.add_argument("--dtype", default="auto", help="auto (bf16 on GPU, fp32 on CPU) | bf16 | fp32")
+    add_dtype_device(p)
     p.add_argument(
         "--baseline", action="store_true", help="no static cache / feature reuse (same tokens)"
     )
@@ -394,6 +401,12 @@ def run(args: argparse.Namespace) -> int:
     problems = _validate(args)
     if problems:
         raise GemNavModelError("; ".join(problems))
+    for manifest, frames in ((args.manifest, args.frames), (args.manifest_ood, args.frames_ood)):
+        if manifest is not None:  # the inputs before the model: a wrong path costs no load
+            corpus = read_meta(manifest).get("frame_store", {}).get("corpus") or str(
+                pq.read_table(manifest, columns=["corpus"]).column(0)[0]
+            )
+            open_store(find_store(frames, corpus))
     compile_flag = {"auto": None, "on": True, "off": False}[args.compile]
     for manifest in (args.manifest, args.manifest_ood):
         if manifest is not None:
@@ -512,8 +525,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="gemnav-eval",
         description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
+    add_version(parser)
     add_arguments(parser)
     args = parser.parse_args(argv)
     try:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,9 @@ from transformers import AutoTokenizer, Gemma4ForConditionalGeneration
 from transformers.models.gemma4.image_processing_pil_gemma4 import Gemma4ImageProcessorPil
 from transformers.models.gemma4.processing_gemma4 import Gemma4Processor
 from transformers.processing_utils import ProcessorMixin
+from transformers.utils import logging as hf_logging
 
+from gemnav_data.progress import choose_mode
 from gemnav_model.errors import GemNavModelError
 
 CHAT_TEMPLATE_FILE = "chat_template.jinja"
@@ -169,6 +172,41 @@ def load_processor(model_dir: str | Path, max_soft_tokens: int | None = None) ->
     )
 
 
+# How to get a torch that can use a GPU; the Makefile installs the CPU wheel by default.
+CUDA_HINT = (
+    "install a CUDA build of torch: `make install CUDA=1` (or "
+    "`pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cu128`), "
+    "or use device='cpu'"
+)
+
+
+def resolve_device(device: str | torch.device | None) -> torch.device:
+    """``auto`` (or None): cuda when torch sees a GPU, else cpu. Asking for cuda where torch
+    cannot use one is an error that says how to get a CUDA torch."""
+    if device is None or device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise GemNavModelError(f"device {device!r}: {exc}; use auto, cpu, cuda or cuda:N") from exc
+    if dev.type == "cuda":
+        if torch.version.cuda is None:
+            raise GemNavModelError(
+                f"device {str(device)!r}: this torch ({torch.__version__}) is a CPU-only build; "
+                + CUDA_HINT
+            )
+        if not torch.cuda.is_available():
+            raise GemNavModelError(
+                f"device {str(device)!r}: torch {torch.__version__} has CUDA support but sees no "
+                "GPU (check the driver and CUDA_VISIBLE_DEVICES), or use device='cpu'"
+            )
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise GemNavModelError(
+                f"device {str(device)!r}: only {torch.cuda.device_count()} GPU(s) visible"
+            )
+    return dev
+
+
 def resolve_dtype(device: str | torch.device, dtype: str | torch.dtype | None) -> torch.dtype:
     """bf16 on a GPU, fp32 on CPU unless asked otherwise."""
     if isinstance(dtype, torch.dtype):
@@ -188,14 +226,23 @@ def resolve_dtype(device: str | torch.device, dtype: str | torch.dtype | None) -
     return table[dtype]
 
 
+def quiet_hf_bars() -> None:
+    """transformers' own tqdm bars ("Loading weights", "Writing model shards") only on a
+    terminal: in a log file they are a spray of carriage returns."""
+    if choose_mode(sys.stderr) != "bar":
+        hf_logging.disable_progress_bar()
+
+
 def load_model(
     model_dir: str | Path,
     device: str | torch.device = "cpu",
     dtype: str | torch.dtype | None = None,
 ) -> Gemma4ForConditionalGeneration:
     model_dir = Path(model_dir)
+    device = resolve_device(device)
     read_config(model_dir)
     torch_dtype = resolve_dtype(device, dtype)
+    quiet_hf_bars()
     try:
         model = Gemma4ForConditionalGeneration.from_pretrained(
             str(model_dir), dtype=torch_dtype, local_files_only=True

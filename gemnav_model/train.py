@@ -36,9 +36,9 @@ import numpy as np
 import torch
 from peft import get_peft_model_state_dict, set_peft_model_state_dict
 from torch.utils.data import ConcatDataset, DataLoader
-from tqdm import tqdm
 
 from gemnav_data.framestore import write_json_atomic
+from gemnav_data.progress import Progress
 from gemnav_model import config as configmod
 from gemnav_model import splitcheck
 from gemnav_model.card import read_metrics, write_model_card
@@ -54,7 +54,13 @@ from gemnav_model.checkpoint import (
 from gemnav_model.config import TrainConfig
 from gemnav_model.dataset import ManifestDataset, collate_single, model_inputs
 from gemnav_model.errors import GemNavModelError
-from gemnav_model.loading import load_model, load_processor, model_fingerprint, resolve_dtype
+from gemnav_model.loading import (
+    load_model,
+    load_processor,
+    model_fingerprint,
+    resolve_device,
+    resolve_dtype,
+)
 from gemnav_model.lora import (
     LoraSettings,
     apply_lora,
@@ -134,7 +140,7 @@ def pick_device(cfg: TrainConfig, d: Dist) -> torch.device:
             else torch.device("cpu")
         )
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-        raise GemNavModelError(f"device {cfg.device!r} asked for, but no CUDA device is available")
+        resolve_device(cfg.device)  # raises, saying how to get a CUDA torch
     return torch.device(f"cuda:{d.local_rank}" if cfg.device == "cuda" else cfg.device)
 
 
@@ -399,13 +405,9 @@ def train(
     train_model.train()
 
     batches = iter(loader)
-    bar = tqdm(
-        total=cfg.steps,
-        initial=start_step,
-        disable=not d.main,
-        desc=cfg.name or out.name,
-        dynamic_ncols=True,
-    )
+    bar = Progress(
+        cfg.steps, cfg.name or out.name, "step", initial=start_step, quiet=not d.main
+    )  # a bar on a terminal, a line every 30 s in a log
     t_log = time.perf_counter()
     window = Window()
     skipped = 0
@@ -475,8 +477,7 @@ def train(
         window.add_step(means, cfg.grad_accum, grad_norm)
         window.samples += cfg.grad_accum * d.world
         window.tokens += round(means[3] * cfg.grad_accum * d.world)
-        bar.update(1)
-        bar.set_postfix(loss=f"{means[0]:.4f}")
+        bar.update(1, postfix=f"loss {means[0]:.4f}")
         if done % cfg.log_every == 0 or done == cfg.steps:
             rank_samples = _gather_over_ranks(seen, d)  # every rank takes part
             seen = []
