@@ -236,5 +236,16 @@ def write_json_atomic(obj: Any, path: Path) -> None:
     write_atomic(path, lambda tmp: tmp.write_text(text))
 
 
+def read_json_object(path: str | os.PathLike[str], fix: str) -> dict[str, Any]:
+    """A JSON object from ``path``; a damaged or foreign file is one error naming it and ``fix``."""
+    try:
+        obj = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise GemNavDataError(f"{path}: cannot be read as JSON ({exc}); {fix}") from exc
+    if not isinstance(obj, dict):
+        raise GemNavDataError(f"{path}: holds a JSON {type(obj).__name__}, not an object; {fix}")
+    return obj
+
+
 def remove_tree(path: Path) -> None:
     shutil.rmtree(path, ignore_errors=True)

@@ -8,7 +8,6 @@ peft full-matches against module names: a plain name list would also hit the vis
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,6 +16,7 @@ import torch
 from peft import LoraConfig, PeftModel, get_peft_model, set_peft_model_state_dict
 from safetensors.torch import load_file
 
+from gemnav_data.framestore import read_json_object
 from gemnav_model.errors import GemNavModelError
 
 TARGET_MODULES = (
@@ -92,8 +92,7 @@ def read_adapter_config(run_dir: str | Path) -> dict[str, Any]:
             f"{run_dir}: no peft adapter ({ADAPTER_CONFIG} + {ADAPTER_WEIGHTS}); "
             "pass the RUN_DIR of a finished gemnav-train run"
         )
-    cfg: dict[str, Any] = json.loads(path.read_text())
-    return cfg
+    return read_json_object(path, "the adapter is damaged: retrain the run or restore the file")
 
 
 def load_adapter_weights(

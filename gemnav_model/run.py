@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from gemnav_data.framestore import write_json_atomic
+from gemnav_data.framestore import read_json_object, write_json_atomic
 from gemnav_data.paths import refuse_output_over_inputs
 from gemnav_model import config as configmod
 from gemnav_model.config import TrainConfig
@@ -163,7 +163,7 @@ def read_run_info(run_dir: str | Path) -> dict[str, Any]:
             f"{run_dir}: no {RUN_INFO_FILE}; not a finished gemnav-train run folder "
             "(an interrupted run continues with `gemnav-train --resume --out RUN_DIR`)"
         )
-    info: dict[str, Any] = json.loads(path.read_text())
+    info = read_json_object(path, "the run folder is damaged: retrain it or restore the file")
     if info.get("version") != RUN_INFO_VERSION:
         raise GemNavModelError(
             f"{path}: run-info version {info.get('version')!r}, "

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from gemnav_data.framestore import read_json_object
 from gemnav_data.manifest import N_WAYPOINTS, TARGET_REACHED, TARGET_TRAJECTORY, TARGET_UNREACHABLE
 from gemnav_model.errors import GemNavModelError
 
@@ -228,7 +229,8 @@ class TokenMap:
 
     @classmethod
     def load(cls, path: str | Path) -> TokenMap:
-        return cls.from_json(json.loads(Path(path).read_text()), source=str(path))
+        raw = read_json_object(path, "the run folder is damaged: retrain it or restore the file")
+        return cls.from_json(raw, source=str(path))
 
     def check_same(self, other: TokenMap, what: str) -> None:
         """Refuse a mapping that differs from this one (an adapter trained on another tokenizer)."""
