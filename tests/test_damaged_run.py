@@ -3,6 +3,7 @@ file, never a JSON traceback: a borrowed run folder is user input like any other
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -18,7 +19,7 @@ DAMAGE = [b"{not json", b"[1, 2, 3]", b"\xff\xfe\x00garbage", b""]
 @pytest.mark.parametrize("payload", DAMAGE)
 def test_damaged_run_info_names_the_file(tmp_path: Path, payload: bytes) -> None:
     (tmp_path / RUN_INFO_FILE).write_bytes(payload)
-    with pytest.raises(GemNavDataError, match=RUN_INFO_FILE) as err:
+    with pytest.raises(GemNavDataError, match=re.escape(RUN_INFO_FILE)) as err:
         read_run_info(tmp_path)
     assert "\n" not in str(err.value) and "damaged" in str(err.value)
 
@@ -27,7 +28,7 @@ def test_damaged_run_info_names_the_file(tmp_path: Path, payload: bytes) -> None
 def test_damaged_adapter_config_names_the_file(tmp_path: Path, payload: bytes) -> None:
     (tmp_path / ADAPTER_CONFIG).write_bytes(payload)
     (tmp_path / ADAPTER_WEIGHTS).write_bytes(b"")
-    with pytest.raises(GemNavDataError, match=ADAPTER_CONFIG):
+    with pytest.raises(GemNavDataError, match=re.escape(ADAPTER_CONFIG)):
         read_adapter_config(tmp_path)
 
 
@@ -35,5 +36,5 @@ def test_damaged_adapter_config_names_the_file(tmp_path: Path, payload: bytes) -
 def test_damaged_token_map_names_the_file(tmp_path: Path, payload: bytes) -> None:
     path = tmp_path / "tokens.json"
     path.write_bytes(payload)
-    with pytest.raises(GemNavDataError, match="tokens.json"):
+    with pytest.raises(GemNavDataError, match=r"tokens\.json"):
         TokenMap.load(path)
