@@ -21,7 +21,7 @@ import numpy as np
 
 from gemnav_data import splits
 from gemnav_data.errors import GemNavDataError
-from gemnav_data.framestore import FrameStore, open_store, write_atomic
+from gemnav_data.framestore import INDEX_FILE, FrameStore, find_store, open_store, write_atomic
 from gemnav_data.sampling import Poses
 
 
@@ -65,7 +65,7 @@ def assign_splits(poses: Poses, store: FrameStore, val_groups: str, split_seed: 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--frames", required=True, help="frame store folder FRAMES/<corpus>")
+    p.add_argument("--frames", required=True, help="frame store: FRAMES/<corpus> or FRAMES")
     p.add_argument("--val-frac", type=float, required=True,
                    help="share of each robot's source groups put in val")
     p.add_argument("--split-seed", type=int, default=0, help="hash seed (default 0)")
@@ -81,7 +81,12 @@ def run(args: argparse.Namespace) -> int:
         raise GemNavDataError(f"{out}: already exists; pass --overwrite to replace it")
     if not out.parent.is_dir():
         raise GemNavDataError(f"{out.parent}: output folder does not exist; create it first")
-    store = open_store(args.frames)
+    root = Path(args.frames)
+    if root.is_dir() and not (root / INDEX_FILE).is_file():  # FRAMES holding one corpus
+        corpora = [d.name for d in sorted(root.iterdir()) if (d / INDEX_FILE).is_file()]
+        if len(corpora) == 1:
+            root = root / corpora[0]
+    store = open_store(find_store(root, ""))
     robot_of = {str(g): str(r) for g, r in zip(store.index["source_group"],
                                                store.index["robot"], strict=True)}
     text, val = val_list_text(robot_of, args.split_seed, args.val_frac, store.fingerprint(),

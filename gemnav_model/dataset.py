@@ -79,9 +79,16 @@ NEEDED_COLUMNS: dict[str, str] = {
     "flip": "bool",
     "eval_subset": "bool",
 }
+def _is_string(t: pa.DataType) -> bool:
+    """A string column in any representation: plain, large, or dictionary-encoded (schema v2)."""
+    if pa.types.is_dictionary(t):
+        t = t.value_type
+    return bool(pa.types.is_string(t) or pa.types.is_large_string(t))
+
+
 _TYPE_CHECKS = {
     "integer": pa.types.is_integer,
-    "string": lambda t: pa.types.is_string(t) or pa.types.is_large_string(t),
+    "string": _is_string,
     "list": lambda t: (
         pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t)
     ),

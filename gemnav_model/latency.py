@@ -516,7 +516,7 @@ def add_latency_arguments(p: argparse.ArgumentParser) -> None:
         "--quantize",
         choices=QUANT_SCHEMES,
         help="one more row per configuration: the optimized path on int8/int4 weight-only "
-        "quantized weights (torchao; skipped with a message where it cannot run)",
+        "quantized weights (torchao; skipped with a message where it cannot run) (default: none)",
     )
     p.add_argument(
         "--histories", type=_int_list, default=[0, 2, 4], help="history depths, comma-separated"
