@@ -71,12 +71,12 @@ endif
 frames: $(SCAND_FRAMES)/scand/index.parquet $(TW_FRAMES)/tokenwalker/index.parquet
 
 # --- manifests: one per recipe; rebuilt when the recipe or the frame store changes ------------
-# Every SCAND manifest names one stratified val list (each robot in val and in train), written
+# Every SCAND manifest names one stratified val list of routes (each robot in val and in train), written
 # once beside the frame store and then pinned (never rewritten; delete it to draw again, or
 # pass SCAND_VAL=your_list.txt).
 SCAND_VAL ?= $(SCAND_FRAMES)/scand_val_groups.txt
 $(SCAND_VAL): | $(SCAND_FRAMES)/scand/index.parquet
-	$(BIN)/gemnav-data split --frames $(SCAND_FRAMES)/scand --val-frac 0.1 --out $@
+	$(BIN)/gemnav-data split --frames $(SCAND_FRAMES)/scand --split-by route --val-frac 0.1 --out $@
 $(MANIFESTS)/scand_%.parquet: recipes/manifests/scand_%.toml $(SCAND_FRAMES)/scand/index.parquet | $(SCAND_VAL)
 	@mkdir -p $(MANIFESTS)
 	$(BIN)/gemnav-data build --recipe $< --frames $(SCAND_FRAMES)/scand --val-groups $(SCAND_VAL) --out $@ --overwrite --quiet

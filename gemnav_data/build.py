@@ -79,6 +79,7 @@ class BuildConfig:
     split_seed: int = 0              # the split's seed (hash rule; see splits.py)
     val_frac: float = 0.1
     val_groups: str = ""             # val list file (`gemnav-data split`); "" = the hash rule
+    split_by: str = "bag"            # split groups: bag | route (the profile's split_group)
     val_only: bool | None = None     # None = the profile's val_only
     flip: bool = True
     neg_frac: float = 0.1            # share of image-bearing rows turned into negatives
@@ -127,6 +128,8 @@ class BuildConfig:
                 p.append(f"{name} must be > 0, got {getattr(self, name)!r}")
         if not self.rate_hz >= 0:
             p.append(f"rate_hz must be >= 0 (0 = the profile's), got {self.rate_hz!r}")
+        if self.split_by not in splits.SPLIT_BY:
+            p.append(f"split_by must be one of {splits.SPLIT_BY}, got {self.split_by!r}")
         if not isinstance(self.val_groups, str):
             p.append(f"val_groups must be a file path (string), got {self.val_groups!r}")
         if not 0 <= self.rotation_max_deg <= 180:
@@ -162,6 +165,7 @@ def resolve_config(cfg: BuildConfig, store: FrameStore) -> BuildConfig:
     if problems:
         raise GemNavDataError("invalid build config:\n  - " + "\n  - ".join(problems))
     profile = load_profile(cfg.profile or store.corpus)
+    splitlist.route_pattern(profile, cfg.split_by)
     sigma = cfg.sigma_frames or profile.sigma_frames
     return replace(
         cfg, corpus=store.corpus, profile=cfg.profile or profile.name, sigma_frames=sigma,
@@ -301,8 +305,10 @@ def to_table(poses: sampling.Poses, rows: dict[str, np.ndarray], cfg: BuildConfi
 def build(store: FrameStore, cfg: BuildConfig) -> tuple[pa.Table, dict[str, Any]]:
     """Resolved config in, manifest table and its metadata out (no file written)."""
     poses = load_poses(store)
+    pattern = splitlist.route_pattern(load_profile(cfg.profile or store.corpus), cfg.split_by)
     traj_split, split_block, split_warnings = splitlist.assign_splits(
-        poses, store, cfg.val_groups, cfg.split_seed, cfg.val_frac, bool(cfg.val_only))
+        poses, store, cfg.val_groups, cfg.split_seed, cfg.val_frac, bool(cfg.val_only),
+        cfg.split_by, pattern)
     rows, counts = selection.sample_rows(poses, cfg, traj_split)
     if rows["t"].size == 0:
         raise GemNavDataError(
@@ -347,6 +353,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     flag("--seed", type=int, help="sampling seed (never changes the split)")
     flag("--split-seed", type=int, help="seed of the hash split rule (default 0)")
     flag("--val-frac", type=float, help="share of source groups held out for val")
+    flag("--split-by", choices=splits.SPLIT_BY,
+         help="split groups: bag, or route from the profile's split_group (default bag)")
     flag("--val-groups", help="val list file (`gemnav-data split`): exactly these groups in val")
     flag("--val-only", action=argparse.BooleanOptionalAction, help="everything in val")
     flag("--flip", action=argparse.BooleanOptionalAction, help="add mirrored twins")

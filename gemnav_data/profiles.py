@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from gemnav_data import splits
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.recipes import RECIPES_DIR, read_toml
 
@@ -45,6 +46,9 @@ class CorpusProfile:
     min_frames: int = 2
     # Whether the whole corpus is validation-only (e.g. TokenWalker, the OOD set).
     val_only: bool = False
+    # Regex deriving a bag's route (its split group under split_by = "route") from its name:
+    # named group `route`, or `from` and `to` (direction-insensitive); see splits.py.
+    split_group: str = ""
     source_file: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -121,6 +125,12 @@ def profile_from_dict(raw: dict[str, Any], source: str = "<dict>") -> CorpusProf
     for key in ("sigma_frames", "min_frames"):
         if key in kwargs and not (isinstance(kwargs[key], int) and kwargs[key] >= 1):
             problems.append(f"{key} must be an integer >= 1, got {kwargs[key]!r}")
+    if "split_group" in kwargs:
+        sg = kwargs["split_group"]
+        why = splits.pattern_problem(sg) if isinstance(sg, str) else "split_group must be a string"
+        problems += [why] if why else []
+    if len(problems) == 1:
+        raise GemNavDataError(f"{source}: invalid corpus profile: {problems[0]}")
     if problems:
         raise GemNavDataError(f"{source}: invalid corpus profile:\n  - " + "\n  - ".join(problems))
     return CorpusProfile(robots=tuple(robots), source_file=source, **kwargs)

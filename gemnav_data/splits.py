@@ -14,6 +14,15 @@ sampling seed, the mix, h, the sampler or the other bags):
   ``u`` order, the first ``round(val_frac * n)`` of them val, at least one and at most n - 1
   when the robot has two or more (a robot with one bag follows the hash rule).
 
+Split groups (``split_by``): ``bag`` makes each source group (bag) its own split group;
+``route`` derives the split group from the bag name with the corpus profile's ``split_group``
+regex (``re.fullmatch``). The regex names either a ``route`` group (its text is the route) or a
+``from`` and a ``to`` group (direction-insensitive: the two place names, case-folded, sorted and
+joined by ``_``, so ``AHG_Library`` and ``Library_AHG`` are one route). A matched bag's split
+group is ``route:<route>``; a bag whose name does not match is its own split group (the
+metadata counts and names these bags). Every rule below works on split groups, so all bags of
+one route land in one split.
+
 A validation-only corpus puts every group in val. The split's fingerprint is
 ``sha256`` of the sorted val group names joined by newlines (first 16 hex digits).
 
@@ -30,6 +39,7 @@ appear at their share. Samples of each cell are drawn uniformly with the build's
 from __future__ import annotations
 
 import hashlib
+import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TypeVar
@@ -41,7 +51,55 @@ from gemnav_data.errors import GemNavDataError
 
 SPLITS = ("train", "val")
 TRAIN, VAL = 0, 1
+SPLIT_BY = ("bag", "route")
+ROUTE_PREFIX = "route:"
 K = TypeVar("K", int, tuple[int, int])
+
+
+def pattern_problem(pattern: str) -> str:
+    """Why ``pattern`` cannot be a ``split_group`` regex ("" when it can)."""
+    try:
+        names = set(re.compile(pattern).groupindex)
+    except re.error as exc:
+        return f"split_group {pattern!r} is not a valid regex ({exc})"
+    if "route" not in names and not {"from", "to"} <= names:
+        return (f"split_group {pattern!r} has no named group (?P<route>...) nor the pair "
+                "(?P<from>...) and (?P<to>...); add one")
+    return ""
+
+
+def split_groups(bags: Iterable[str], split_by: str,
+                 pattern: str) -> tuple[dict[str, str], list[str]]:
+    """The split group of every bag, and the bags that fell back to their own group."""
+    names = sorted(set(bags))
+    if split_by == "bag":
+        return {b: b for b in names}, []
+    rx = re.compile(pattern)
+    out: dict[str, str] = {}
+    unmatched: list[str] = []
+    for b in names:
+        m = rx.fullmatch(b)
+        if m is None:
+            out[b] = b
+            unmatched.append(b)
+        elif "route" in rx.groupindex:
+            out[b] = ROUTE_PREFIX + m["route"].casefold()
+        else:
+            out[b] = ROUTE_PREFIX + "_".join(sorted((m["from"].casefold(), m["to"].casefold())))
+    clash = sorted(set(unmatched) & {out[b] for b in names if out[b] != b})
+    if clash:
+        raise GemNavDataError(f"bag name(s) {clash[:3]} equal a route group name; rename them")
+    return out, unmatched
+
+
+def group_robots(group_of_bag: Mapping[str, str],
+                 robot_of_bag: Mapping[str, str]) -> dict[str, str]:
+    """Robot of each split group: the robot of most of its bags (ties: the first by name)."""
+    votes: dict[str, dict[str, int]] = {}
+    for b, g in group_of_bag.items():
+        r = robot_of_bag.get(b, "")
+        votes.setdefault(g, {})[r] = votes.setdefault(g, {}).get(r, 0) + 1
+    return {g: min(v, key=lambda r: (-v[r], r)) for g, v in votes.items()}
 
 
 def group_u(group: str, split_seed: int) -> float:
@@ -84,7 +142,7 @@ def split_fingerprint(val_groups: Iterable[str]) -> str:
     return hashlib.sha256("\n".join(sorted(set(val_groups))).encode()).hexdigest()[:16]
 
 
-def read_val_list(path: str | Path, known: Iterable[str]) -> list[str]:
+def read_val_list(path: str | Path, known: Iterable[str], split_by: str = "bag") -> list[str]:
     """The groups of a val list file (``#`` comments, one group a line); unknown names fail."""
     path = Path(path)
     if not path.is_file():
@@ -98,8 +156,9 @@ def read_val_list(path: str | Path, known: Iterable[str]) -> list[str]:
     unknown = sorted(set(names) - set(known))
     if unknown:
         raise GemNavDataError(
-            f"{path}: source group(s) {unknown[:5]} not in the frame store "
-            f"({len(unknown)} unknown); fix the list or rebuild it with `gemnav-data split`")
+            f"{path}: split group(s) {unknown[:5]} not in the frame store under split_by "
+            f"{split_by} ({len(unknown)} unknown); fix the list or rebuild it with "
+            f"`gemnav-data split --split-by {split_by}`")
     return sorted(set(names))
 
 

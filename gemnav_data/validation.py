@@ -269,9 +269,11 @@ def split_codes(meta: dict[str, Any], cfg: dict[str, Any], poses: sampling.Poses
     block = meta.get("split", {})
     rule = block.get("rule", "hash")
     val_list = block.get("val_groups") if rule == "list" else None
-    expected = splits.assign_groups(list(poses.groups), int(cfg["split_seed"]),
+    group_of, _ = splits.split_groups(poses.groups, str(cfg.get("split_by", "bag")),
+                                      str(block.get("group_pattern", "")))
+    expected = splits.assign_groups(group_of.values(), int(cfg["split_seed"]),
                                     float(cfg["val_frac"]), bool(cfg["val_only"]), val_list)
-    return np.array([expected[g] for g in group_names], dtype=np.int64)
+    return np.array([expected[group_of[g]] for g in group_names], dtype=np.int64)
 
 
 def _split_check(meta: dict[str, Any], cfg: dict[str, Any], poses: sampling.Poses,
@@ -285,7 +287,10 @@ def _split_check(meta: dict[str, Any], cfg: dict[str, Any], poses: sampling.Pose
     straddle = np.asarray((per_group > 0).all(axis=1))
     bad = int(np.count_nonzero(ok & (straddle[rg] | (split != exp_split[rg]))))
     block = meta.get("split", {})
-    val = sorted(str(g) for g, c in zip(group_names, exp_split, strict=True) if c == splits.VAL)
+    group_of, _ = splits.split_groups(poses.groups, str(cfg.get("split_by", "bag")),
+                                      str(block.get("group_pattern", "")))
+    val = sorted({group_of[str(g)] for g, c in zip(group_names, exp_split, strict=True)
+                  if c == splits.VAL})
     meta_bad = int(block.get("val_groups") != val
                    or block.get("fingerprint") != splits.split_fingerprint(val))
     detail = "ok" if not (bad or meta_bad) else (
