@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "build": ("gemnav_data.build", "frame store -> Parquet manifest"),
     "inspect": ("gemnav_data.inspection", "summarise (and plot) a manifest"),
     "validate": ("gemnav_data.validation", "recompute every manifest row from the frame store"),
+    "audit": ("gemnav_data.audit", "leak report: shared routes, near-duplicate and copied frames"),
 }
 
 
