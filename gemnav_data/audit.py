@@ -104,7 +104,8 @@ def duplicate_bags(digest: np.ndarray, bag: np.ndarray, names: list[str]) -> lis
 
 
 def identical_poses(store: FrameStore, trajs: list[str]) -> list[dict[str, Any]]:
-    """Groups of trajectories of different bags whose x, y, yaw streams are identical."""
+    """Sets of bags holding trajectories whose x, y, yaw streams are identical, with how many
+    such trajectories."""
     by_hash: dict[str, list[str]] = defaultdict(list)
     for t in trajs:
         tab = pq.read_table(store.root / t / POSES_FILE, columns=["x_m", "y_m", "yaw_rad"])
@@ -112,9 +113,13 @@ def identical_poses(store: FrameStore, trajs: list[str]) -> list[dict[str, Any]]
         for c in ("x_m", "y_m", "yaw_rad"):
             h.update(np.ascontiguousarray(tab.column(c).to_numpy(), np.float64).tobytes())
         by_hash[h.hexdigest()].append(t)
-    bag = dict(zip(store.index["traj_id"], store.index["source_group"], strict=True))
-    return [{"trajectories": ts, "bags": sorted({str(bag[t]) for t in ts})}
-            for ts in sorted(by_hash.values()) if len({bag[t] for t in ts}) > 1]
+    bag = dict(zip(store.index["traj_id"], map(str, store.index["source_group"]), strict=True))
+    shared: dict[tuple[str, ...], int] = defaultdict(int)
+    for ts in by_hash.values():
+        bags = tuple(sorted({bag[t] for t in ts}))
+        if len(bags) > 1:
+            shared[bags] += 1
+    return [{"bags": list(k), "trajectories": v} for k, v in sorted(shared.items())]
 
 
 def _frame_list(store: FrameStore, trajs: list[str]) -> tuple[list[Path], list[int],
@@ -244,7 +249,8 @@ def render(reports: list[dict[str, Any]]) -> str:
                      + ", ".join(f"{d['bags'][0]} = {d['bags'][1]} ({d['frames']} frames)"
                                  for d in r["duplicate_jpegs"][:5]))
         lines.append(f"  identical pose streams across bags: {len(r['identical_poses'])} "
-                     + ", ".join(" = ".join(d["bags"]) for d in r["identical_poses"][:5]))
+                     + ", ".join(" = ".join(d["bags"]) + f" ({d['trajectories']} trajectories)"
+                                 for d in r["identical_poses"][:5]))
         lines.append(f"  verdict {r['corpus']}: {r['verdict']}")
     leak = any(r["leak"] for r in reports)
     lines.append("verdict: " + ("LEAK (exit 1)" if leak else "clean"))

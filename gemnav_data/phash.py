@@ -123,8 +123,9 @@ def popcount(x: NDArray[np.uint64]) -> NDArray[np.uint8]:
 def nearest(query: NDArray[np.uint64], base: NDArray[np.uint64], workers: int = 2,
             q_block: int = 256, b_block: int = 1 << 15) -> tuple[NDArray[np.uint8],
                                                                  NDArray[np.int64]]:
-    """For every query code, the smallest Hamming distance to a base code and the base index
-    (the lowest index among equals). An empty base gives distance 65 and index -1."""
+    """For every query code, the smallest Hamming distance to a base code and a base index at
+    that distance (ties: the smallest code value, then its first index; deterministic). An
+    empty base gives distance 65 and index -1."""
     dist = np.full(query.size, 65, dtype=np.uint8)
     idx = np.full(query.size, -1, dtype=np.int64)
     if not query.size or not base.size:
