@@ -9,7 +9,8 @@ it in), per corpus:
   the corpus profile's ``split_group`` regex, whatever ``split_by`` the build used);
 - val frames with a near-duplicate train frame: Hamming distance of 64-bit DCT perceptual
   hashes (phash.py) at most ``--max-distance`` (default ``NEAR_DISTANCE``, measured in
-  docs/DESIGN.md), their share of the hashable val frames and the closest pairs;
+  docs/DESIGN.md), over one frame per ``--hash-every`` seconds of each trajectory, their share
+  of the hashed val frames, per val bag, and the closest pairs;
 - exact duplicate JPEGs across bags (the same bytes in two bags: a BLAKE2b digest of the file);
 - bags whose pose streams are identical (the bytes of x, y, yaw of a trajectory).
 
@@ -41,6 +42,11 @@ from gemnav_data.profiles import load_profile
 # measurement behind it is in docs/DESIGN.md (bench/phash_threshold.py prints it again).
 NEAR_DISTANCE = 4
 TOP_PAIRS = 8
+# Frames perceptually hashed: one every this many seconds of each trajectory (every 4th frame
+# at 20 Hz, every frame at 2 Hz). Decoding bounds the audit (a 1280x720 JPEG costs ~5 ms even
+# reduced: the entropy decode is not reduced); frames 0.2 s apart are near-duplicates of each
+# other anyway. Every frame is byte-hashed.
+HASH_EVERY_S = 0.2
 
 
 @dataclass
@@ -144,7 +150,7 @@ def _frame_list(store: FrameStore, trajs: list[str]) -> tuple[list[Path], list[i
 
 
 def audit_chain(chain: Chain, max_distance: int, max_near_share: float, workers: int,
-                top: int = TOP_PAIRS) -> dict[str, Any]:
+                hash_every_s: float = HASH_EVERY_S, top: int = TOP_PAIRS) -> dict[str, Any]:
     """The report of one corpus (plain data: JSON-ready)."""
     store = chain.store
     trajs = sorted(chain.splits_of)
@@ -161,7 +167,9 @@ def audit_chain(chain: Chain, max_distance: int, max_near_share: float, workers:
             if b not in unmatched:
                 routes[group_of[b]] |= s
     paths, flags, traj_of, frame_of = _frame_list(store, trajs)
-    fh = phash.hash_files(paths, flags, workers)
+    rate = dict(zip(store.index["traj_id"], store.index["rate_hz"], strict=True))
+    every = np.array([max(1, round(float(rate[t]) * hash_every_s)) for t in trajs])
+    fh = phash.hash_files(paths, flags, workers, decode=frame_of % every[traj_of] == 0)
     if not fh.ok.all():
         bad = np.flatnonzero(~fh.ok)
         raise GemNavDataError(
@@ -173,7 +181,8 @@ def audit_chain(chain: Chain, max_distance: int, max_near_share: float, workers:
     bag_of_frame = np.array([bag_idx[bag_of[t]] for t in trajs], np.int64)[traj_of]
     in_val = np.array(["val" in chain.splits_of[t] for t in trajs])[traj_of]
     in_train = np.array(["train" in chain.splits_of[t] for t in trajs])[traj_of]
-    q, tr = np.flatnonzero(in_val & ~fh.flat), np.flatnonzero(in_train & ~fh.flat)
+    usable = fh.hashed & ~fh.flat
+    q, tr = np.flatnonzero(in_val & usable), np.flatnonzero(in_train & usable)
     dist, nn = phash.nearest(fh.code[q], fh.code[tr], workers)
     near = dist <= max_distance
     # The closest pairs, one per (val trajectory, train trajectory): a standing robot's
@@ -197,7 +206,8 @@ def audit_chain(chain: Chain, max_distance: int, max_near_share: float, workers:
     share = float(near.mean()) if near.size else 0.0
     report: dict[str, Any] = {
         "corpus": store.corpus, "frame_store": str(store.root), "manifests": chain.manifests,
-        "trajectories": len(trajs), "frames": len(paths), "flat_frames": int(fh.flat.sum()),
+        "trajectories": len(trajs), "frames": len(paths), "hash_every_s": hash_every_s,
+        "hashed_frames": int(fh.hashed.sum()), "flat_frames": int(fh.flat.sum()),
         "bags_in_both_splits": _in_both(bag_splits),
         "routes_in_both_splits": _in_both(routes) if chain.pattern else None,
         "bags_without_route": unmatched,
@@ -229,7 +239,8 @@ def render(reports: list[dict[str, Any]]) -> str:
     for r in reports:
         nd = r["near_duplicates"]
         lines.append(f"corpus {r['corpus']} ({r['frame_store']}): {r['trajectories']} "
-                     f"trajectories, {r['frames']} frames ({r['flat_frames']} flat, unhashed)")
+                     f"trajectories, {r['frames']} frames byte-hashed, {r['hashed_frames']} "
+                     f"perceptually (one per {r['hash_every_s']} s; {r['flat_frames']} flat)")
         lines.append(f"  bags in both splits: {len(r['bags_in_both_splits'])} "
                      f"{r['bags_in_both_splits'][:5]}")
         if r["routes_in_both_splits"] is None:
@@ -268,6 +279,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-near-share", type=float, default=0.0,
                    help="share of val frames with a near-duplicate tolerated (default 0)")
     p.add_argument("--workers", type=int, default=2, help="threads decoding and searching")
+    p.add_argument("--hash-every", type=float, default=HASH_EVERY_S,
+                   help=f"perceptually hash one frame per this many seconds (default "
+                        f"{HASH_EVERY_S}; 0 = every frame)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -279,8 +293,10 @@ def run(args: argparse.Namespace) -> int:
     if plot is not None and plot.exists() and not args.overwrite:
         raise GemNavDataError(f"{plot}: already exists; pass --overwrite to replace it")
     chains = load_chains(args.manifests, args.frames)
-    reports = [audit_chain(c, args.max_distance, args.max_near_share, args.workers)
-               for c in chains]
+    if args.hash_every < 0:
+        raise GemNavDataError(f"--hash-every must be >= 0 seconds, got {args.hash_every}")
+    reports = [audit_chain(c, args.max_distance, args.max_near_share, args.workers,
+                           args.hash_every) for c in chains]
     if plot is not None:
         from gemnav_data.auditplot import plot_pairs
         write_atomic(plot, lambda tmp: plot_pairs(reports, {c.store.corpus: c.store

@@ -70,26 +70,30 @@ def hash_small(small: NDArray[np.uint8]) -> tuple[NDArray[np.uint64], NDArray[np
 
 @dataclass(frozen=True)
 class FrameHashes:
-    """Per frame: byte digest (16 bytes), perceptual hash, flat, readable."""
+    """Per frame: byte digest (16 bytes), perceptual hash (where ``hashed``), flat, readable."""
 
     digest: NDArray[np.void]
     code: NDArray[np.uint64]
+    hashed: NDArray[np.bool_]
     flat: NDArray[np.bool_]
     ok: NDArray[np.bool_]
 
 
-def _hash_chunk(paths: Sequence[Path], flag: Sequence[int]) -> tuple[list[bytes],
-                                                                     NDArray[np.uint8],
-                                                                     NDArray[np.bool_]]:
+def _hash_chunk(paths: Sequence[Path], flag: Sequence[int],
+                decode: Sequence[bool]) -> tuple[list[bytes], NDArray[np.uint8],
+                                                 NDArray[np.bool_]]:
     digests, small = [], np.zeros((len(paths), SIDE, SIDE), np.uint8)
     ok = np.zeros(len(paths), dtype=bool)
-    for i, (p, f) in enumerate(zip(paths, flag, strict=True)):
+    for i, (p, f, dec) in enumerate(zip(paths, flag, decode, strict=True)):
         try:
             data = p.read_bytes()
         except OSError:
             digests.append(b"\0" * 16)
             continue
         digests.append(hashlib.blake2b(data, digest_size=16).digest())
+        if not dec:
+            ok[i] = data[:2] == b"\xff\xd8"
+            continue
         img = cv2.imdecode(np.frombuffer(data, np.uint8), f)
         if img is None:
             continue
@@ -99,19 +103,22 @@ def _hash_chunk(paths: Sequence[Path], flag: Sequence[int]) -> tuple[list[bytes]
 
 
 def hash_files(paths: Sequence[Path], flags: Sequence[int], workers: int = 2,
-               chunk: int = 256) -> FrameHashes:
-    """Read, byte-hash and perceptually hash every file (threads: cv2 and hashlib release
-    the GIL). An unreadable or undecodable file has ``ok`` False."""
+               decode: Sequence[bool] | None = None, chunk: int = 256) -> FrameHashes:
+    """Read and byte-hash every file; decode and perceptually hash those with ``decode``
+    (default all). Threads: file reads, hashlib and cv2 release the GIL. A file that cannot
+    be read, or decoded where asked, has ``ok`` False."""
+    dec = [True] * len(paths) if decode is None else list(decode)
     starts = range(0, len(paths), chunk)
     with ThreadPoolExecutor(max(1, workers)) as pool:
-        parts = list(pool.map(lambda s: _hash_chunk(paths[s:s + chunk], flags[s:s + chunk]),
-                              starts))
+        parts = list(pool.map(lambda s: _hash_chunk(paths[s:s + chunk], flags[s:s + chunk],
+                                                    dec[s:s + chunk]), starts))
     digest = np.frombuffer(b"".join(d for p in parts for d in p[0]), dtype="V16")
     small = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, SIDE, SIDE),
                                                                          np.uint8)
     ok = np.concatenate([p[2] for p in parts]) if parts else np.zeros(0, bool)
+    hashed = np.asarray(dec, dtype=bool) & ok
     code, flat = hash_small(small)
-    return FrameHashes(digest, code, flat & ok, ok)
+    return FrameHashes(digest, code, hashed, flat & hashed, ok)
 
 
 def popcount(x: NDArray[np.uint64]) -> NDArray[np.uint8]:

@@ -94,7 +94,8 @@ def test_copied_bag_is_reported_and_fails(corpus: dict[str, Path], tmp_path: Pat
     shared = digests(COPY) & digests(NAMES[2])
     assert shared and r["duplicate_jpegs"] == [{"bags": sorted([COPY, NAMES[2]]),
                                                 "frames": len(shared)}]
-    n_copy = len(list(store.glob(f"{COPY}_*/frames/*.jpg")))
+    # One frame per 0.2 s is perceptually hashed: every 4th frame at SCAND's 20 Hz.
+    n_copy = sum(int(p.stem) % 4 == 0 for p in store.glob(f"{COPY}_*/frames/*.jpg"))
     nd = r["near_duplicates"]
     assert nd["val_bags"] == {COPY: n_copy} and nd["val_frames_near"] == n_copy
     assert nd["worst"][0]["distance"] == 0
