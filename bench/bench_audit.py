@@ -50,11 +50,12 @@ from gemnav_data.framestore import (
 from gemnav_data.geometry import rpy_to_quat
 
 
-def _jpeg(rng: np.random.Generator, w: int, h: int) -> bytes:
+def _jpeg(rng: np.random.Generator, w: int, h: int, grain: np.ndarray) -> bytes:
+    """Smoothed colour noise (the scene) plus a randomly shifted grain field (texture)."""
     base = cv2.resize(rng.integers(0, 256, (h // 16, w // 16, 3), dtype=np.uint8), (w, h),
                       interpolation=cv2.INTER_CUBIC)
-    noise = rng.normal(0, 3, (h, w, 3))
-    img = np.clip(base.astype(np.float64) + noise, 0, 255).astype(np.uint8)
+    dy, dx = (int(v) for v in rng.integers(0, 64, 2))
+    img = cv2.add(base, np.roll(grain, (dy, dx), axis=(0, 1)))
     return bytes(cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])[1].tobytes())
 
 
@@ -64,6 +65,7 @@ def make_store(root: Path, n_frames: int, n_bags: int, unique: int) -> dict[str,
     per = np.full(n_bags, n_frames // n_bags)
     per[: n_frames - per.sum()] += 1
     rows, sizes = [], []
+    grain = rng.integers(0, 8, (720, 1280, 3), dtype=np.uint8)
     for b in range(n_bags):
         robot, (w, h) = ("jackal" if b % 5 == 4 else "spot"), (1280, 720)
         name = f"bench_{robot}_{b:03d}"
@@ -79,7 +81,7 @@ def make_store(root: Path, n_frames: int, n_bags: int, unique: int) -> dict[str,
         write_table_atomic(table, root / traj / POSES_FILE)
         pool = []
         for u in range(min(unique, n)):
-            data = _jpeg(rng, w, h)
+            data = _jpeg(rng, w, h, grain)
             sizes.append(len(data))
             p = root / traj / frame_name(u)
             p.write_bytes(data)
@@ -98,7 +100,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=300_000)
     ap.add_argument("--bags", type=int, default=138)
-    ap.add_argument("--unique", type=int, default=60, help="distinct JPEGs per bag")
+    ap.add_argument("--unique", type=int, default=20, help="distinct JPEGs per bag")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--keep", help="folder to keep (and reuse) the store in")
     args = ap.parse_args()
@@ -133,10 +135,10 @@ def main() -> None:
         return out
 
     phash.hash_files, phash.nearest = hash_files, nearest
-    s = time.perf_counter()
+    s, cpu = time.perf_counter(), time.process_time()
     chain = audit.load_chains([str(manifest)], str(store))[0]
     report = audit.audit_chain(chain, audit.NEAR_DISTANCE, 0.0, args.workers)
-    t_audit = time.perf_counter() - s
+    t_audit, cpu_audit = time.perf_counter() - s, time.process_time() - cpu
     phash.hash_files, phash.nearest = real_hash, real_nearest
 
     rng = np.random.default_rng(1)
@@ -145,9 +147,9 @@ def main() -> None:
     for _ in range(3):
         flips |= np.left_shift(np.uint64(1), rng.integers(0, 64, b.size).astype(np.uint64))
     distinct = b ^ flips
-    s = time.perf_counter()
+    s, cpu = time.perf_counter(), time.process_time()
     real_nearest(q, distinct, args.workers)
-    t_worst = time.perf_counter() - s
+    t_worst, cpu_worst = time.perf_counter() - s, time.process_time() - cpu
     n_distinct = np.unique(distinct).size
     rest = t_audit - timed["hash_files"] - timed["nearest"]
     print(f"store: {report['frames']} frames, {args.bags} bags, {tmp} (made in {t_make:.0f} s; "
@@ -164,6 +166,10 @@ def main() -> None:
              t_audit - timed["nearest"] + t_worst)]
     for name, sec in rows:
         print(f"{name:<58}{sec:>9.1f}")
+    print(f"CPU seconds (all threads): audit {cpu_audit:.1f}, distinct search {cpu_worst:.1f}; "
+          f"on {args.workers} otherwise idle cores the estimate would be about "
+          f"{(cpu_audit + cpu_worst) / args.workers:.0f} s wall; load average "
+          f"{os.getloadavg()[0]:.1f} at the end")
     print(f"target < 300 s; verdict of the bench store: {report['verdict']}")
     if not args.keep:
         shutil.rmtree(tmp)

@@ -188,9 +188,9 @@ def audit_chain(chain: Chain, max_distance: int, max_near_share: float, workers:
     # The closest pairs, one per (val trajectory, train trajectory): a standing robot's
     # frames would otherwise fill the list with one place.
     order, seen = [], set()
-    for k in np.lexsort((q, dist)):
+    for k in np.lexsort((q, dist)) if tr.size else []:
         key = (int(traj_of[q[k]]), int(traj_of[tr[nn[k]]]))
-        if nn[k] >= 0 and key not in seen:
+        if key not in seen:
             seen.add(key)
             order.append(k)
             if len(order) == top:

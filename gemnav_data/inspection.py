@@ -140,7 +140,10 @@ def render_text(info: dict[str, Any]) -> str:
                         else ""))
     sp = info["split"]
     if sp:
-        lines.append(f"split: rule {sp.get('rule')}, fingerprint {sp.get('fingerprint')}, "
+        lines.append(f"split: rule {sp.get('rule')}, by {sp.get('split_by', 'bag')}"
+                     + (f" ({sp['unmatched_bags']} bags without a route)"
+                        if sp.get("unmatched_bags") else "")
+                     + f", fingerprint {sp.get('fingerprint')}, "
                      f"split_seed {sp.get('split_seed')}, {len(sp.get('val_groups', []))} val "
                      f"groups (robots {', '.join(sp.get('val_robots', [])) or '-'}): "
                      + " ".join(sp.get("val_groups", [])[:8])

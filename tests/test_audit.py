@@ -183,3 +183,15 @@ def test_reduced_decode_keeps_the_short_side() -> None:
     assert phash.reduce_flag(1280, 720) == cv2.IMREAD_REDUCED_GRAYSCALE_8
     assert phash.reduce_flag(160, 120) == cv2.IMREAD_REDUCED_GRAYSCALE_2
     assert phash.reduce_flag(96, 54) == cv2.IMREAD_GRAYSCALE
+
+
+def test_val_only_manifest_has_no_train_frames_to_match(corpus: dict[str, Path],
+                                                        tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture[str]
+                                                        ) -> None:
+    m = tmp_path / "m.parquet"
+    assert main(["build", "--frames", str(corpus["clean"]), "--out", str(m), "--val-only",
+                 "--quiet"]) == 0
+    rc, doc = _audit(capsys, str(m), "--frames", str(corpus["clean"]))
+    nd = doc["corpora"][0]["near_duplicates"]
+    assert rc == 0 and nd["train_frames"] == 0 and nd["worst"] == [] and nd["val_frames"] > 0
