@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from gemnav_data import splits
 from gemnav_data.errors import GemNavDataError
 from gemnav_data.recipes import RECIPES_DIR, Range, check_settings, read_toml
 
@@ -47,6 +48,9 @@ class CorpusProfile:
     val_only: bool = False
     # A JPEG whose header claims a side larger than this (px) is counted corrupt and dropped.
     max_image_side_px: int = 8192
+    # Regex deriving a bag's route (its split group under split_by = "route") from its name:
+    # named group `route`, or `from` and `to` (direction-insensitive); see splits.py.
+    split_group: str = ""
     source_file: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -138,6 +142,10 @@ def profile_from_dict(raw: dict[str, Any], source: str = "<dict>") -> CorpusProf
     kwargs, bad_values = check_settings(
         CorpusProfile, {k: raw[k] for k in _PROFILE_KEYS if k in raw}, PROFILE_RANGES)
     problems += bad_values
+    if "split_group" in kwargs:
+        sg = kwargs["split_group"]
+        why = splits.pattern_problem(sg) if isinstance(sg, str) else "split_group must be a string"
+        problems += [why] if why else []
     if problems:
         raise GemNavDataError(f"{source}: invalid corpus profile: " + "; ".join(problems))
     return CorpusProfile(robots=tuple(robots), source_file=source, **kwargs)
