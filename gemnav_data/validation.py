@@ -370,7 +370,8 @@ def recorded_config(manifest: Path, meta: dict[str, Any]) -> dict[str, Any]:
     if missing:
         raise GemNavDataError(f"{manifest}: metadata lacks build setting(s) {missing}; "
                               "rebuild it with `gemnav-data build`")
-    return check_config_values({k: cfg[k] for k in RECORDED_KEYS}, f"{manifest} metadata")
+    checked = check_config_values({k: cfg[k] for k in RECORDED_KEYS}, f"{manifest} metadata")
+    return {**cfg, **checked}  # the rest (split_by, ...) as recorded; .get() with a default
 
 
 def _present_frames(store: FrameStore, poses: sampling.Poses) -> Mask:
