@@ -66,7 +66,8 @@ def damaged(manifest: Path, out: Path, how: str) -> Path:
 CASES = {  # how -> (what the message names, which commands read that part)
     "missing_column": ("column 'target' is missing", ("inspect", "validate")),
     "wrong_type": ("column 'split' holds integer, not string", ("inspect", "validate")),
-    "short_waypoints": ("column 'waypoints' row 0 holds 4 values, not 16", ("inspect",)),
+    # read through the schema-v2 conversion, which names the rows without 16 values
+    "short_waypoints": ("do not have 16 values (first: row 0)", ("inspect",)),
     "bad_blob": ("damaged 'gemnav' metadata (not JSON", ("inspect", "validate")),
     "blob_not_object": ("a JSON list, not an object", ("inspect", "validate")),
     "config_wrong_type": ("sigma_frames = 'x': must be an integer", ("validate",)),

@@ -36,8 +36,12 @@ def test_missing_frames_fails_before_any_work(built: tuple[Path, Path], tmp_path
     assert main(["inspect", str(manifest), "--plot", str(png)]) == 2
     assert "give --frames" in capsys.readouterr().err and not png.exists()
     assert main(["inspect", str(manifest), "--plot", str(tmp_path / "no" / "c.png"),
-                 "--frames", str(tmp_path)]) == 2
+                 "--frames", str(built[0])]) == 2
     assert "does not exist" in capsys.readouterr().err
+    # a PNG inside the frame store it reads is refused before anything else
+    assert main(["inspect", str(manifest), "--plot", str(built[0] / "c.png"),
+                 "--frames", str(built[0]), "--overwrite"]) == 2
+    assert "lies inside the frame store" in capsys.readouterr().err
 
 
 def test_png_path_comes_before_the_summary(built: tuple[Path, Path], tmp_path: Path,

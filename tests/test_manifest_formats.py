@@ -34,7 +34,13 @@ def manifest(store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def failed(manifest: Path, store: Path) -> dict[str, str]:
-    return {c.name: c.detail for c in run_checks(manifest, store) if not c.ok}
+    """The failed checks; a manifest refused before the checks (a missing column, a column of
+    the wrong kind: one error naming the file and the column) reports as a failed schema."""
+    try:
+        return {c.name: c.detail for c in run_checks(manifest, store) if not c.ok}
+    except GemNavDataError as exc:
+        assert str(manifest) in str(exc)
+        return {"schema": str(exc)}
 
 
 def rewrite(src: Path, dst: Path, table: pa.Table) -> Path:
@@ -142,9 +148,9 @@ def test_validate_names_what_differs(manifest: Path, store: Path, tmp_path: Path
     bad = df.assign(goal_t=df["goal_t"].astype("float64")).drop(columns=["flip"])
     out = rewrite(manifest, tmp_path / "bad.parquet", pa.Table.from_pandas(bad))
     detail = failed(out, store)["schema"]
-    assert "missing columns ['flip']" in detail
-    assert "goal_t: double, expected int32" in detail
-    with_index = pa.Table.from_pandas(df[df["t"] % 2 == 0])  # keeps the index as a column
+    assert "column 'flip' is missing" in detail
+    assert "column 'goal_t' holds float, not integer" in detail
+    with_index = pa.Table.from_pandas(df[df.index % 3 != 0])  # a non-range index: a column
     detail = failed(rewrite(manifest, tmp_path / "ix.parquet", with_index), store)["schema"]
     assert "not in a manifest" in detail
     short = df.assign(goal_xy=[np.zeros(3, np.float32)] * len(df))
