@@ -22,6 +22,8 @@ Records yielded by ``Recording.iter_messages()``, in file order (not sorted: the
   header stamp (0 when the recorder left it unset), ``recv_ns`` the bag's receive time.
 - ``PoseMsg(recv_ns, stamp_ns, x_m, y_m, z_m, qx, qy, qz, qw)`` from nav_msgs/Odometry
   (pose.pose), geometry_msgs/PoseStamped (pose) or PoseWithCovarianceStamped (pose.pose).
+- ``TfMsg(recv_ns, static, transforms)`` when the pose topic is a tf2_msgs/TFMessage topic
+  (``/tf``; ``/tf_static`` is read with it): see :mod:`gemnav_data.tf`.
 - ``BadMsg(recv_ns, is_image, problem)`` for a message whose bytes do not decode (0 bytes,
   garbage): one bad message costs that message, not the recording.
 
@@ -47,6 +49,7 @@ from gemnav_data.geometry import rpy_to_quat
 from gemnav_data.jpeg import MAX_IMAGE_BYTES
 from gemnav_data.paths import file_inside
 from gemnav_data.profiles import CorpusProfile
+from gemnav_data.tf import TF_STATIC_TOPIC, TF_TYPES, TfMsg, transforms_of
 
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 RAW_IMAGE = "sensor_msgs/msg/Image"
@@ -144,7 +147,7 @@ def select_topics(path: Path, topics: dict[str, TopicInfo], profile: CorpusProfi
     found_image = False
     for robot in profile.robots:
         image = _first(robot.image_topics, present, IMAGE_TYPES, wrong)
-        pose = _first(robot.pose_topics, present, tuple(POSE_TYPES), wrong)
+        pose = _first(robot.pose_topics, present, (*POSE_TYPES, *TF_TYPES), wrong)
         found_image = found_image or image is not None
         if image and pose:
             return Selection(robot.name, image.topic, image.msgtype, pose.topic, pose.msgtype)
@@ -163,7 +166,7 @@ def select_topics(path: Path, topics: dict[str, TopicInfo], profile: CorpusProfi
     )
     note = f" ({'; '.join(wrong)})" if wrong else ""
     what, kinds, flag = (
-        ("pose", tuple(POSE_TYPES), "--pose-topic")
+        ("pose", (*POSE_TYPES, *TF_TYPES), "--pose-topic")
         if found_image
         else ("image", IMAGE_TYPES, "--image-topic")
     )
@@ -195,13 +198,26 @@ class Recording:
     topics: dict[str, TopicInfo]
     selection: Selection
 
-    def iter_messages(self) -> Iterator[ImageMsg | PoseMsg | BadMsg]:
+    def iter_messages(self) -> Iterator[ImageMsg | PoseMsg | TfMsg | BadMsg]:
         raise NotImplementedError
+
+    def pose_topics(self) -> list[str]:
+        """The topics poses are read from: the pose topic, and /tf_static with a tf topic."""
+        sel = self.selection
+        static = self.topics.get(TF_STATIC_TOPIC)
+        if (
+            sel.pose_msgtype in TF_TYPES
+            and static is not None
+            and static.msgtype in TF_TYPES
+            and sel.pose_topic != TF_STATIC_TOPIC
+        ):
+            return [sel.pose_topic, TF_STATIC_TOPIC]
+        return [sel.pose_topic]
 
     def n_selected(self) -> int:
         """Messages on the selected topics (for a progress bar; -1 if unknown)."""
         sel = self.selection
-        counts = [self.topics[t].n_messages for t in (sel.image_topic, sel.pose_topic)]
+        counts = [self.topics[t].n_messages for t in (sel.image_topic, *self.pose_topics())]
         return -1 if min(counts) < 0 else sum(counts)
 
     def close(self) -> None:
@@ -238,6 +254,12 @@ def open_recording(path: str | Path, profile: CorpusProfile | None) -> Recording
         return bag
     try:
         bag.selection = select_topics(path, bag.topics, profile)
+        if bag.selection.pose_msgtype in TF_TYPES and not (profile.tf_parent and profile.tf_child):
+            raise GemNavDataError(
+                f"{path}: pose topic {bag.selection.pose_topic} is a tf topic; say which "
+                "transform is the pose with --tf-parent and --tf-child (e.g. odom, base_link) "
+                "or the profile keys tf_parent and tf_child"
+            )
         bag.prepare()
     except BaseException:
         bag.close()
@@ -492,16 +514,22 @@ class _BagRecording(Recording):
     def prepare(self) -> None:
         """Register the selected topics' types and choose the fast image path where it is safe."""
         sel = self.selection
-        for topic in (sel.image_topic, sel.pose_topic):
+        for topic in (sel.image_topic, *self.pose_topics()):
             self._types.register(*self._defs[topic])
         self._decode_image = self._types.decoder(sel.image_msgtype)
         self._decode_pose = self._types.decoder(sel.pose_msgtype)
         self._fast: Callable[[memoryview], tuple[int, memoryview]] | None = None
         if sel.image_msgtype == COMPRESSED_IMAGE and self._types.is_standard(COMPRESSED_IMAGE):
             self._fast = _compressed_ros1 if self._types.ros1 else _compressed_cdr
-        self._pose_path = POSE_TYPES[sel.pose_msgtype]
+        self._tf = sel.pose_msgtype in TF_TYPES
+        self._decode_tf = (
+            {t: self._types.decoder(self._defs[t][0]) for t in self.pose_topics()}
+            if self._tf
+            else {}
+        )
+        self._pose_path = POSE_TYPES.get(sel.pose_msgtype, ())
         self._fast_pose: Callable[[memoryview], tuple[int, tuple[float, ...]]] | None = None
-        if self._types.is_standard(sel.pose_msgtype):
+        if not self._tf and self._types.is_standard(sel.pose_msgtype):
             self._fast_pose = _pose_fast(sel.pose_msgtype, self._types.ros1)
 
     def _raw(self, topics: list[str]) -> Iterator[tuple[str, int, memoryview]]:
@@ -529,14 +557,20 @@ class _BagRecording(Recording):
                 "the file is damaged or truncated"
             ) from exc
 
-    def iter_messages(self) -> Iterator[ImageMsg | PoseMsg | BadMsg]:
+    def iter_messages(self) -> Iterator[ImageMsg | PoseMsg | TfMsg | BadMsg]:
         sel = self.selection
         img_topic = sel.image_topic
-        for topic, recv_ns, raw in self._raw([sel.image_topic, sel.pose_topic]):
+        for topic, recv_ns, raw in self._raw([sel.image_topic, *self.pose_topics()]):
             is_image = topic == img_topic
-            rec: ImageMsg | PoseMsg | BadMsg
+            rec: ImageMsg | PoseMsg | TfMsg | BadMsg
             try:
-                rec = self._image(recv_ns, raw) if is_image else self._pose(recv_ns, raw)
+                if is_image:
+                    rec = self._image(recv_ns, raw)
+                elif self._tf:
+                    msg = self._decode_tf[topic](raw)
+                    rec = TfMsg(recv_ns, topic == TF_STATIC_TOPIC, transforms_of(msg))
+                else:
+                    rec = self._pose(recv_ns, raw)
             except Exception as exc:  # the serde raises many types for bad bytes
                 # One message whose bytes do not decode (0 bytes, garbage) costs that message.
                 rec = BadMsg(recv_ns, is_image, f"{type(exc).__name__}: {exc}"[:200])

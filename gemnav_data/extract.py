@@ -43,7 +43,8 @@ from gemnav_data.geometry import quat_normalize, quat_to_rpy
 from gemnav_data.jpeg import MAX_IMAGE_BYTES, JpegError, encode_raw, jpeg_info
 from gemnav_data.paths import refuse_inputs_inside_output, refuse_output_over_inputs
 from gemnav_data.profiles import CorpusProfile, load_profile
-from gemnav_data.sync import choose_stamps_pair, decimate, interpolate, sort_dedupe
+from gemnav_data.sync import Sorted, choose_stamps_pair, decimate, interpolate, sort_dedupe
+from gemnav_data.tf import TF_TYPES, TfBuffer, TfMsg, sync_tf
 from gemnav_data.trajectory import SegmentConfig, path_length_m, segment
 
 # 2: the decimation grid restarts after every time gap; lying JPEG headers are corrupt.
@@ -126,7 +127,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--profile", help="corpus profile name or .toml path (default: the corpus name)"
     )
     parser.add_argument("--image-topic", help="image topic, overriding the profile's candidates")
-    parser.add_argument("--pose-topic", help="pose topic, overriding the profile's candidates")
+    parser.add_argument(
+        "--pose-topic",
+        help="pose topic, overriding the profile's candidates (a tf topic such as /tf needs "
+        "--tf-parent and --tf-child)",
+    )
+    parser.add_argument("--tf-parent", metavar="FRAME", help="with a tf pose topic: e.g. odom")
+    parser.add_argument(
+        "--tf-child", metavar="FRAME", help="with a tf pose topic: the robot frame, e.g. base_link"
+    )
     parser.add_argument(
         "--workers",
         type=int,
@@ -147,10 +156,12 @@ def run(args: argparse.Namespace) -> int:
     missing = [p for p in args.paths if not Path(p).exists()]
     if missing:
         problems.append(f"no such file or folder: {', '.join(missing)}")
+    if bool(args.tf_parent) != bool(args.tf_child):
+        problems.append("--tf-parent and --tf-child are given together")
     if problems:
         raise GemNavDataError("extract: " + "; ".join(problems))
     profile = load_profile(args.profile or args.corpus).with_topics(
-        args.image_topic, args.pose_topic
+        args.image_topic, args.pose_topic, args.tf_parent, args.tf_child
     )
     refuse_output_over_inputs(args.out, [("recording", p) for p in args.paths])
     recordings = expand_paths([Path(p) for p in args.paths])
@@ -282,6 +293,8 @@ def _groups(paths: list[Path]) -> list[str]:
 def settings_hash(profile: CorpusProfile) -> str:
     d = asdict(profile)
     d.pop("source_file", None)
+    if not d["tf_parent"]:  # no tf source: the hash of stores made before tf existed
+        del d["tf_parent"], d["tf_child"]
     d["extract_version"] = EXTRACT_VERSION
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -434,6 +447,7 @@ class _Pass:
         self.n_images = self.n_corrupt = self.n_raw = 0
         self.n_bad_images = self.n_bad_poses = 0
         self.first_problem = self.first_bad_message = ""
+        self.tf: TfBuffer | None = None  # with a tf pose topic, in place of the pose arrays
 
 
 def _read(rec: Recording, spool: Path, bar: Any, max_side_px: int) -> _Pass:
@@ -450,6 +464,10 @@ def _read(rec: Recording, spool: Path, bar: Any, max_side_px: int) -> _Pass:
             st.first_bad_message = (
                 st.first_bad_message or f"{kind} message at {msg.recv_ns} ns: {msg.problem}"
             )
+            continue
+        if isinstance(msg, TfMsg):
+            st.tf = st.tf or TfBuffer()
+            st.tf.add(msg)
             continue
         if not isinstance(msg, ImageMsg):
             st.pose_recv.append(msg.recv_ns)
@@ -513,18 +531,31 @@ def _extract(job: BagJob, rec: Recording, slot: int) -> dict[str, Any]:
         file=sys.stderr,
     ) as bar:
         st = _read(rec, spool, bar, prof.max_image_side_px)
-    # Either stream without header stamps: receive time for both (never a mix of clocks).
-    img_t, pose_t, stamp_source, img_fb, pose_fb = choose_stamps_pair(
-        np.frombuffer(st.img_stamp, np.int64), np.frombuffer(st.img_recv, np.int64),
-        np.frombuffer(st.pose_stamp, np.int64), np.frombuffer(st.pose_recv, np.int64),
-    )
-    pose = np.frombuffer(st.pose, np.float64).reshape(-1, 7)
-    si, sp = sort_dedupe(img_t), sort_dedupe(pose_t)
-    frames = si.order
     gap_ns = round(prof.sync_max_gap_s * 1e9)
-    interp = interpolate(
-        img_t[frames], pose_t[sp.order], pose[sp.order, :3], pose[sp.order, 3:], gap_ns
-    )
+    img_stamp = np.frombuffer(st.img_stamp, np.int64)
+    img_recv = np.frombuffer(st.img_recv, np.int64)
+    tf_chain = ""
+    if sel.pose_msgtype in TF_TYPES:  # poses from /tf: see gemnav_data.tf
+        ts = sync_tf(st.tf or TfBuffer(), prof.tf_parent, prof.tf_child, img_stamp, img_recv,
+                     gap_ns, str(job.path))
+        img_t, stamp_source, img_fb, pose_fb = (
+            ts.image_t, ts.stamp_source, ts.image_fallback, ts.pose_fallback)
+        si = Sorted(ts.order, ts.n_image_duplicates, ts.n_image_out_of_order)
+        sp = Sorted(np.zeros(0, np.int64), ts.link_duplicates, ts.link_out_of_order)
+        interp, n_poses, tf_chain = ts.interp, ts.n_link_samples, ts.chain
+    else:
+        # Either stream without header stamps: receive time for both (never a mix of clocks).
+        img_t, pose_t, stamp_source, img_fb, pose_fb = choose_stamps_pair(
+            img_stamp, img_recv,
+            np.frombuffer(st.pose_stamp, np.int64), np.frombuffer(st.pose_recv, np.int64),
+        )
+        pose = np.frombuffer(st.pose, np.float64).reshape(-1, 7)
+        si, sp = sort_dedupe(img_t), sort_dedupe(pose_t)
+        interp = interpolate(
+            img_t[si.order], pose_t[sp.order], pose[sp.order, :3], pose[sp.order, 3:], gap_ns
+        )
+        n_poses = len(pose)
+    frames = si.order
     frames = frames[interp.ok]
     # Cut at time gaps before any arithmetic over the span (a 1970 -> 2023 clock jump).
     keep = decimate(img_t[frames], prof.rate_hz, round(prof.max_time_gap_s * 1e9))
@@ -583,7 +614,8 @@ def _extract(job: BagJob, rec: Recording, slot: int) -> dict[str, Any]:
         "pose_msgtype": sel.pose_msgtype,
         "stamp_source": stamp_source,
         "images_read": st.n_images,
-        "poses_read": len(pose),
+        "poses_read": n_poses,
+        **({"tf_chain": tf_chain} if tf_chain else {}),
         "raw_encoded": st.n_raw,
         "frames_kept": int(sum(len(s) for s in seg.segments)),
         "segments": len(seg.segments),

@@ -47,22 +47,33 @@ class CorpusProfile:
     val_only: bool = False
     # A JPEG whose header claims a side larger than this (px) is counted corrupt and dropped.
     max_image_side_px: int = 8192
+    # With a tf pose topic (tf2_msgs/TFMessage on /tf): the pose is child's in parent's frame.
+    tf_parent: str = ""
+    tf_child: str = ""
     source_file: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
-    def with_topics(self, image_topic: str | None, pose_topic: str | None) -> CorpusProfile:
-        """The profile with its candidates replaced by explicit topics (CLI overrides)."""
+    def with_topics(
+        self, image_topic: str | None, pose_topic: str | None,
+        tf_parent: str | None = None, tf_child: str | None = None,
+    ) -> CorpusProfile:
+        """The profile with its candidates (and tf frames) replaced by CLI overrides."""
+        base = self
+        if tf_parent or tf_child:
+            base = replace(
+                self, tf_parent=tf_parent or self.tf_parent, tf_child=tf_child or self.tf_child
+            )
         if image_topic is None and pose_topic is None:
-            return self
+            return base
         robots = tuple(
             RobotTopics(
                 name=r.name,
                 image_topics=(image_topic,) if image_topic else r.image_topics,
                 pose_topics=(pose_topic,) if pose_topic else r.pose_topics,
             )
-            for r in self.robots
+            for r in base.robots
         )
-        return replace(self, robots=robots)
+        return replace(base, robots=robots)
 
 
 _PROFILE_KEYS = {f.name for f in fields(CorpusProfile)} - {"robots", "source_file", "extra"}
@@ -138,6 +149,9 @@ def profile_from_dict(raw: dict[str, Any], source: str = "<dict>") -> CorpusProf
     kwargs, bad_values = check_settings(
         CorpusProfile, {k: raw[k] for k in _PROFILE_KEYS if k in raw}, PROFILE_RANGES)
     problems += bad_values
+    if bool(kwargs.get("tf_parent")) != bool(kwargs.get("tf_child")):
+        problems.append("tf_parent and tf_child are given together (the pose is the transform "
+                        "parent -> child of a tf topic)")
     if problems:
         raise GemNavDataError(f"{source}: invalid corpus profile: " + "; ".join(problems))
     return CorpusProfile(robots=tuple(robots), source_file=source, **kwargs)
