@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "build": ("gemnav_data.build", "frame store -> Parquet manifest"),
     "inspect": ("gemnav_data.inspection", "summarise (and plot) a manifest"),
     "validate": ("gemnav_data.validation", "recompute every manifest row from the frame store"),
+    "export": ("gemnav_data.export", "frame store -> GNM/ViNT/NoMaD layout or HF dataset"),
 }
 
 
