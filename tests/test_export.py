@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import pickle
 import shutil
+import sys
 from pathlib import Path
 
 import cv2
@@ -134,3 +135,69 @@ def test_vnt_export_failure_leaves_nothing(store: Path, tmp_path: Path, capsys) 
     assert _export(broken, tmp_path / "vnt") == 2
     assert "000007.jpg: frame missing" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["frames"]
+
+
+def test_hf_export_reads_back_with_load_from_disk(store: Path, tmp_path: Path, capsys) -> None:
+    datasets = pytest.importorskip("datasets")  # the extra `hf`; .ci/run installs it
+    manifest = tmp_path / "m.parquet"
+    assert main(["build", "--frames", str(store), "--out", str(manifest), "--quiet",
+                 "--val-groups", str(_val(tmp_path)), "--history", "2"]) == 0
+    out = tmp_path / "hf"
+    rc = main(["export", "--frames", str(store), "--format", "hf", "--out", str(out),
+               "--manifest", str(manifest)])
+    assert rc == 0, capsys.readouterr().err
+    dd = datasets.load_from_disk(str(out))
+    df = pd.read_parquet(manifest)
+    assert sorted(dd) == sorted(set(df["split"]))
+    feats = dd["train"].features
+    assert feats["modality"].names == ["pose", "ego+pose", "ego"]
+    assert feats["target"].names == ["trajectory", "goal_reached", "goal_unreachable"]
+    assert isinstance(feats["current"], datasets.Image)
+    n_checked = 0
+    for split, part in dd.items():
+        want = df[df["split"] == split].reset_index(drop=True)
+        assert len(part) == len(want) > 0
+        raw = part.cast_column("current", datasets.Image(decode=False)).cast_column(
+            "goal", datasets.Image(decode=False)).cast_column(
+            "history_images", datasets.List(datasets.Image(decode=False)))
+        for i in range(0, len(want), max(1, len(want) // 25)):
+            row, w = raw[i], want.iloc[i]
+            assert row["sample_id"] == w["sample_id"] and row["t"] == w["t"]
+            assert {4: 0, 5: 1, 6: 2}[int(w["modality"])] == row["modality"]
+            assert feats["target"].names[row["target"]] == w["target"]
+            frame = store / w["traj_id"] / "frames" / f"{w['t']:06d}.jpg"
+            assert row["current"]["bytes"] == frame.read_bytes()
+            goal = store / w["goal_traj_id"] / "frames" / f"{w['goal_t']:06d}.jpg"
+            if w["modality"] in (5, 6):
+                assert row["goal"]["bytes"] == goal.read_bytes()
+            else:
+                assert row["goal"] is None
+            assert len(row["history_images"]) == len(w["history"]) == 2
+            for img, h in zip(row["history_images"], w["history"], strict=True):
+                assert img["bytes"] == (store / w["traj_id"] / "frames" / f"{h:06d}.jpg"
+                                        ).read_bytes()
+            np.testing.assert_allclose(row["goal_xy"], w["goal_xy"], rtol=0, atol=0)
+            n_checked += 1
+    assert n_checked > 20
+    assert dd["train"][0]["current"].size == (64, 48)  # decodes as a PIL image
+    assert main(["export", "--frames", str(store), "--format", "hf", "--out",
+                 str(out), "--manifest", str(manifest)]) == 2
+    assert "exists already" in capsys.readouterr().err
+    broken = tmp_path / "frames" / "scand"
+    shutil.copytree(store, broken)
+    (broken / df["traj_id"].iloc[0] / "frames" / f"{df['t'].iloc[0]:06d}.jpg").unlink()
+    rc = main(["export", "--frames", str(broken), "--format", "hf", "--out",
+               str(tmp_path / "hf2"), "--manifest", str(manifest)])
+    assert rc == 2 and "frame missing from the store" in capsys.readouterr().err
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith((".tmp-", "hf2"))]
+
+
+def test_hf_export_without_datasets_says_how_to_install(store: Path, tmp_path: Path, capsys,
+                                                        monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "datasets", None)  # import datasets -> ImportError
+    manifest = tmp_path / "m.parquet"
+    assert main(["build", "--frames", str(store), "--out", str(manifest), "--quiet"]) == 0
+    rc = main(["export", "--frames", str(store), "--format", "hf", "--out", str(tmp_path / "hf"),
+               "--manifest", str(manifest)])
+    assert rc == 2 and "pip install 'gemnav[hf]'" in capsys.readouterr().err
+    assert not (tmp_path / "hf").exists()
