@@ -145,6 +145,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--overwrite", action="store_true", help="redo recordings already extracted"
     )
+    parser.add_argument(
+        "--engine", choices=("local", "ray"), default="local",
+        help="local: --workers processes on this machine; ray: one task per recording on a Ray "
+        "cluster (extra `ray`; --out must be a path every node shares)",
+    )
+    parser.add_argument("--ray-address", metavar="ADDR",
+                        help="with --engine ray: the head's HOST:PORT (default: a local Ray)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -156,6 +163,8 @@ def run(args: argparse.Namespace) -> int:
     missing = [p for p in args.paths if not Path(p).exists()]
     if missing:
         problems.append(f"no such file or folder: {', '.join(missing)}")
+    if args.ray_address and args.engine != "ray":
+        problems.append("--ray-address needs --engine ray")
     if bool(args.tf_parent) != bool(args.tf_child):
         problems.append("--tf-parent and --tf-child are given together")
     if problems:
@@ -174,7 +183,12 @@ def run(args: argparse.Namespace) -> int:
         for p, src, grp in zip(recordings, _sources(recordings), _groups(recordings), strict=True)
     ]
     with store_lock(corpus_dir / LOCK_FILE, "gemnav-data extract"):
-        rows = run_jobs(jobs, args.workers)
+        if args.engine == "ray":
+            from gemnav_data.ray_engine import run_jobs_ray
+
+            rows = run_jobs_ray(jobs, args.ray_address)
+        else:
+            rows = run_jobs(jobs, args.workers)
         print(format_report(rows))  # before the index and report: a failed write still shows why
         n_traj = write_index(corpus_dir)
         report = {
