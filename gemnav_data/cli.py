@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "inspect": ("gemnav_data.inspection", "summarise (and plot) a manifest"),
     "validate": ("gemnav_data.validation", "recompute every manifest row from the frame store"),
     "audit": ("gemnav_data.audit", "leak report: shared routes, near-duplicate and copied frames"),
+    "export": ("gemnav_data.export", "frame store -> GNM/ViNT/NoMaD layout or HF dataset"),
 }
 
 
