@@ -270,15 +270,16 @@ def render(reports: list[dict[str, Any]]) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("manifests", nargs="+", help="manifest(s) of one chain (.parquet)")
-    p.add_argument("--frames", required=True, help="frame store folder (FRAMES or FRAMES/<corpus>)")
+    p.add_argument("--frames", required=True, help="frame store: FRAMES/<corpus> or FRAMES")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
-    p.add_argument("--plot", help="PNG of the closest val/train pairs side by side")
+    p.add_argument("--plot", help="PNG of the closest val/train pairs (default: none)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --plot")
     p.add_argument("--max-distance", type=int, default=NEAR_DISTANCE,
                    help=f"near-duplicate Hamming distance, of 64 bits (default {NEAR_DISTANCE})")
     p.add_argument("--max-near-share", type=float, default=0.0,
                    help="share of val frames with a near-duplicate tolerated (default 0)")
-    p.add_argument("--workers", type=int, default=2, help="threads decoding and searching")
+    p.add_argument("--workers", type=int, default=2,
+                   help="threads decoding and searching (default 2)")
     p.add_argument("--hash-every", type=float, default=HASH_EVERY_S,
                    help=f"perceptually hash one frame per this many seconds (default "
                         f"{HASH_EVERY_S}; 0 = every frame)")

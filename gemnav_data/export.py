@@ -42,6 +42,7 @@ from gemnav_data.framestore import (
     POSES_FILE,
     TMP_PREFIX,
     FrameStore,
+    find_store,
     frame_name,
     open_store,
     remove_tree,
@@ -55,17 +56,27 @@ CONFIG_FILE = "data_config.yaml"
 JPEG_QUALITY = 95  # --resize only
 
 
+def _manifest_corpus(manifest: Path | None) -> str:
+    """The corpus a manifest was built from ("" without one): how --frames FRAMES resolves."""
+    if manifest is None:
+        return ""
+    from gemnav_data.manifest import read_meta
+
+    return str(read_meta(manifest).get("frame_store", {}).get("corpus", ""))
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--frames", required=True, help="frame store folder FRAMES/<corpus>")
+    p.add_argument("--frames", required=True, help="frame store: FRAMES/<corpus> or FRAMES")
     p.add_argument("--format", required=True, choices=FORMATS,
                    help="vnt: visualnav-transformer (GNM/ViNT/NoMaD) layout; hf: a Hugging Face "
                    "dataset (needs the extra `hf`, and --manifest)")
     p.add_argument("--out", required=True, type=Path, metavar="DIR",
                    help="folder to create (must not exist)")
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--manifest", type=Path, help="take trajectories and splits from here")
+    which.add_argument("--manifest", type=Path,
+                       help="take trajectories and splits from here (default: every trajectory)")
     which.add_argument("--val-groups", type=Path, metavar="FILE",
-                       help="val list (gemnav-data split): its source groups go to test")
+                       help="val list (gemnav-data split): its groups go to test (default: none)")
     p.add_argument("--resize", type=int, nargs=2, metavar=("W", "H"),
                    help="re-encode every image at W x H (default: the stored JPEGs as they are)")
 
@@ -79,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         raise GemNavDataError("export --format hf: pass --manifest (one row per manifest row)")
     refuse_output_over_inputs(out, [("frame store", args.frames), ("manifest", args.manifest),
                                     ("val list", args.val_groups)])
-    store = open_store(args.frames)
+    store = open_store(find_store(args.frames, _manifest_corpus(args.manifest)))
     check_target(out)
     if args.format == "hf":
         from gemnav_data.export_hf import export_hf
