@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from gemnav_data.errors import GemNavDataError
 from gemnav_data.framestore import read_json_object, write_json_atomic
 from gemnav_data.paths import refuse_output_over_inputs
 from gemnav_model import config as configmod
@@ -183,7 +184,10 @@ def refuse_out_inside_inputs(
     frame store, recipe, adapter or run folder, model folder): writing there, with --overwrite
     or not, could replace or delete the input. The data side's rule (symlinks resolved, hard
     links compared by inode), so every command refuses the same way."""
-    refuse_output_over_inputs(out, list(inputs), flag=flag)
+    try:
+        refuse_output_over_inputs(out, list(inputs), flag=flag)
+    except GemNavDataError as exc:
+        raise GemNavModelError(str(exc)) from None
 
 
 PARENT_KEYS = ("crop", "image_size", "max_soft_tokens", "history")

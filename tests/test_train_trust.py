@@ -447,7 +447,7 @@ def test_eval_names_the_file_and_column_of_a_damaged_manifest(
         ),
         "bad_meta.parquet": (
             good.replace_schema_metadata({b"gemnav": b"{not json"}),
-            "'gemnav' metadata is not valid JSON",
+            "damaged 'gemnav' metadata (not JSON",
         ),
     }
     for k, (name, (table, message)) in enumerate(cases.items()):
