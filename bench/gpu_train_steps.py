@@ -5,7 +5,7 @@
 
 The step is the trainer's (gemnav_model/train.py): LoRA r=32 on the language tower
 (``lora.apply_lora``), gradient checkpointing with ``use_reentrant=False``, one sample per step,
-``logits_to_keep = target length + 1``, cross-entropy + 0.1 x auxiliary loss (``loss.total_loss``),
+``logits_to_keep = target length + 1``, cross-entropy + 0.1 x auxiliary loss (``loss.batch_loss``),
 gradient clipping at 1.0, AdamW. The sample is synthetic with the real shapes: 224x224 views
 (h history frames, the current one and a goal view) and an 18-token trajectory target. Prints
 one row per history depth (or one JSON object per line with --json).
@@ -23,12 +23,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from gemnav_model.dataset import collate_single, model_inputs
+from gemnav_model.dataset import collate_single
 from gemnav_model.latency import E2B_SOFT_TOKENS, random_e2b, tiny_assets
 from gemnav_model.loading import load_model, load_processor, resolve_dtype
 from gemnav_model.lora import LoraSettings, apply_lora, count_trainable, expected_trainable_params
-from gemnav_model.loss import total_loss
-from gemnav_model.prompt import IGNORE_INDEX, PromptInputs, encode
+from gemnav_model.loss import batch_loss
+from gemnav_model.prompt import PromptInputs, encode
 from gemnav_model.tokens import TokenMap
 
 
@@ -69,21 +69,12 @@ def run(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
     rows = []
     for h in args.histories:
         batch = sample(processor, token_map, h, rng)
-        n_target = int((batch["labels"] != IGNORE_INDEX).sum())
         if device.type == "cuda":
             torch.cuda.reset_peak_memory_stats(device)
         times, losses = [], []
         for step in range(args.warmup + args.steps):
             t0 = time.perf_counter()
-            out = peft_model(**model_inputs(batch, device, dtype), logits_to_keep=n_target + 1)
-            parts = total_loss(
-                out.logits,
-                batch["labels"].to(device),
-                batch["is_trajectory"].to(device),
-                batch["waypoints"].to(device),
-                token_map,
-                0.1,
-            )
+            parts = batch_loss(peft_model, batch, device, dtype, token_map, 0.1)
             parts.loss.backward()
             torch.nn.utils.clip_grad_norm_(params, 1.0)
             opt.step()

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import torch
 from torch.nn import functional
 
+from gemnav_model.dataset import model_inputs
 from gemnav_model.errors import GemNavModelError
 from gemnav_model.prompt import IGNORE_INDEX
 from gemnav_model.tokens import N_VALUES, TRAJECTORY_LEN, TokenMap, soft_decode_torch
@@ -116,3 +117,27 @@ def total_loss(
     # Computed (and logged) even at lambda_aux = 0, so the no-aux ablation reports it too.
     aux = aux_loss(logits, labels, is_trajectory, waypoints_m, token_map)
     return LossParts(loss=ce + lambda_aux * aux, ce=ce, aux=aux)
+
+
+def batch_loss(
+    model: torch.nn.Module,
+    batch: dict[str, torch.Tensor],
+    device: torch.device,
+    dtype: torch.dtype,
+    token_map: TokenMap,
+    lambda_aux: float = LAMBDA_AUX,
+    weighting: str = "token",
+) -> LossParts:
+    """The forward pass and loss of one collated batch, logits kept only over the target span
+    (training, validation loss and the GPU bench all score a batch this way)."""
+    n_target = int((batch["labels"] != IGNORE_INDEX).sum())
+    out = model(**model_inputs(batch, device, dtype), logits_to_keep=n_target + 1)
+    return total_loss(
+        out.logits,
+        batch["labels"].to(device),
+        batch["is_trajectory"].to(device),
+        batch["waypoints"].to(device),
+        token_map,
+        lambda_aux,
+        weighting,
+    )

@@ -25,10 +25,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from gemnav_model.dataset import ManifestDataset, collate_single, model_inputs
+from gemnav_model.dataset import ManifestDataset, collate_single
 from gemnav_model.errors import GemNavModelError
-from gemnav_model.loss import total_loss
-from gemnav_model.prompt import IGNORE_INDEX
+from gemnav_model.loss import batch_loss
 from gemnav_model.tokens import TokenMap
 
 TENSORBOARD_DIR = "tensorboard"
@@ -144,17 +143,7 @@ def val_losses(
     for d, r in picks:
         batch = collate_single([datasets[d][r]])
         raise_item_error(batch)
-        n_target = int((batch["labels"] != IGNORE_INDEX).sum())
-        out = model(**model_inputs(batch, device, dtype), logits_to_keep=n_target + 1)
-        parts = total_loss(
-            out.logits,
-            batch["labels"].to(device),
-            batch["is_trajectory"].to(device),
-            batch["waypoints"].to(device),
-            token_map,
-            lambda_aux,
-            weighting,
-        )
+        parts = batch_loss(model, batch, device, dtype, token_map, lambda_aux, weighting)
         sums += [float(parts.loss), float(parts.ce), float(parts.aux)]
     if was_training:
         model.train()

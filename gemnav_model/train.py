@@ -52,7 +52,7 @@ from gemnav_model.checkpoint import (
     truncate_metrics,
 )
 from gemnav_model.config import TrainConfig
-from gemnav_model.dataset import ManifestDataset, collate_single, model_inputs
+from gemnav_model.dataset import ManifestDataset, collate_single
 from gemnav_model.errors import GemNavModelError
 from gemnav_model.loading import (
     load_model,
@@ -69,7 +69,7 @@ from gemnav_model.lora import (
     load_adapter_weights,
     read_adapter_config,
 )
-from gemnav_model.loss import total_loss
+from gemnav_model.loss import batch_loss
 from gemnav_model.monitor import (
     TENSORBOARD_DIR,
     Sink,
@@ -81,7 +81,6 @@ from gemnav_model.monitor import (
     val_losses,
     val_sample,
 )
-from gemnav_model.prompt import IGNORE_INDEX
 from gemnav_model.run import (
     INPUTS_KEY,
     METRICS_FILE,
@@ -422,22 +421,11 @@ def train(
             raise_item_error(batch)
             k = step * cfg.grad_accum + micro  # this process's k-th sample (``mine[k]``)
             seen.append([int(mine[k, 0]), int(batch["sample_id"])])
-            n_target = int((batch["labels"] != IGNORE_INDEX).sum())
             sync = micro == cfg.grad_accum - 1 or d.world == 1
             ctx = train_model.no_sync() if not sync else nullcontext()
             with ctx:
-                output = train_model(
-                    **model_inputs(batch, device, dtype), logits_to_keep=n_target + 1
-                )
-                parts = total_loss(
-                    output.logits,
-                    batch["labels"].to(device),
-                    batch["is_trajectory"].to(device),
-                    batch["waypoints"].to(device),
-                    prep.token_map,
-                    cfg.lambda_aux,
-                    cfg.loss_weighting,
-                )
+                parts = batch_loss(train_model, batch, device, dtype, prep.token_map,
+                                   cfg.lambda_aux, cfg.loss_weighting)
                 (parts.loss / cfg.grad_accum).backward()
             sums += torch.tensor(
                 [

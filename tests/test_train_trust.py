@@ -23,6 +23,7 @@ from safetensors.torch import load_file
 
 from gemnav_data.manifest import write_manifest
 from gemnav_model import config as configmod
+from gemnav_model import loss as lossmod
 from gemnav_model import train as trainmod
 from gemnav_model.cli import train_main
 from gemnav_model.errors import GemNavModelError
@@ -348,7 +349,7 @@ def test_crafted_state_pickle_is_refused_not_run(
 def test_non_finite_loss_stops_the_run_naming_the_step(
     tiny_dir: Path, data_dir: Path, mdir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    real = trainmod.total_loss
+    real = lossmod.total_loss  # the training step scores through loss.batch_loss
     calls = {"n": 0}
 
     def nan_at_second(*args: Any, **kw: Any) -> Any:
@@ -358,7 +359,7 @@ def test_non_finite_loss_stops_the_run_naming_the_step(
             return type(parts)(loss=parts.loss * math.nan, ce=parts.ce, aux=parts.aux)
         return parts
 
-    monkeypatch.setattr(trainmod, "total_loss", nan_at_second)
+    monkeypatch.setattr(lossmod, "total_loss", nan_at_second)
     out = tmp_path / "nan"
     with pytest.raises(GemNavModelError) as err:
         train(_cfg(tiny_dir, data_dir, mdir, out, steps=3), log=QUIET)
